@@ -1,0 +1,1 @@
+"""The `wbv` command line: a thin layer that parses arguments and hands over to the packages."""

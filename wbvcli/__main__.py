@@ -1,0 +1,5 @@
+import sys
+
+from wbvcli.main import main
+
+sys.exit(main())

@@ -1,0 +1,61 @@
+"""`wbv` entry point: sub-commands are registered by the modules listed in COMMANDS.
+
+Each command module defines ``add_parser(subparsers)`` (returning its parser, whose default
+``func`` takes the parsed args and returns an exit status). User-input errors
+(any exception class with ``user_error = True``, see :mod:`wbvcli.errors`) become one line on
+stderr and exit status 2; no traceback for a user's mistake.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from wbvcli.errors import is_user_error
+
+#: modules that contribute sub-commands, imported lazily so a broken optional part cannot break
+#: the others.
+COMMANDS = (
+    "wbvcli.model_cmd",
+    "wbvcli.sim_rig_cmd",
+    "wbvcli.sweep_cmd",
+)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but usage errors exit 2 with one line (argparse already uses 2)."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="wbv", description="Whole-body-vibration experiment runner")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMANDS:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:  # a command whose module is not there yet
+            if exc.name == name:
+                continue
+            raise
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        status = args.func(args)
+    except Exception as exc:  # noqa: BLE001 - only user errors are caught, the rest re-raised
+        if not is_user_error(exc):
+            raise
+        print(f"wbv: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("wbv: interrupted", file=sys.stderr)
+        return 130
+    return int(status or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
