@@ -346,13 +346,25 @@ class BodyModel:
         """Eigenvalues of the state matrix (rad/s), 26."""
         return np.linalg.eigvals(self.state_space().A)
 
-    def decay_time_constants_s(self) -> np.ndarray:
+    def decay_time_constants_s(self, outputs: Sequence[str] | None = None,
+                               rtol: float = 1e-6) -> np.ndarray:
         """1/(−Re p) for each damped mode, longest first.
 
         A complex-conjugate pole pair is one mode (counted once); an overdamped mode gives two
         real poles, each counted (the heavily damped legs and lower torso do this).
+
+        ``outputs`` (optional, e.g. ``("H",)``): keep only the modes that those outputs can see,
+        i.e. whose residue |c v w b| / |p| is above ``rtol`` times the largest one. Without it, all
+        modes are returned (the slowest is then often an antisymmetric arm mode that no
+        vertical platform input excites).
         """
-        p = self.poles()
+        p = self.poles() if outputs is None else None
+        if outputs is not None:
+            ss = self.state_space(outputs)
+            lam, V = np.linalg.eig(ss.A)
+            W = np.linalg.solve(V, ss.B)[:, 0]
+            weight = np.max(np.abs((ss.C @ V) * W[None, :]), axis=0) / np.abs(lam)
+            p = lam[weight > rtol * weight.max()]
         p = p[p.imag >= -1e-9 * np.maximum(1.0, np.abs(p))]   # one of each conjugate pair
         tau = 1.0 / (-p.real)
         return np.sort(tau)[::-1]

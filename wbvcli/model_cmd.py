@@ -1,0 +1,188 @@
+"""`wbv model describe|response`: the biodynamic model from the command line (thin layer).
+
+Both accept a subject file path or a shipped subject id (``wbv model describe us-50th-male``).
+Mistakes (bad subject file, --variant, --to, --freqs) end with one line and exit status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+import numpy as np
+
+from wbvcli.errors import UserInputError
+
+MAX_POINTS = 1_000_000
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("model", help="biodynamic model of a standing subject (thesis)",
+                              description="The thesis' 15-segment vibratory model of a subject.")
+    sub = p.add_subparsers(dest="model_command", metavar="SUBCOMMAND")
+    sub.required = True
+
+    def common(sp):
+        sp.add_argument("subject", metavar="SUBJECT",
+                        help="subject file (TOML) or shipped subject id, e.g. us-50th-male")
+        sp.add_argument("--variant", default="3", metavar="1|2|3|4",
+                        help="model variant (default 3, the thesis' preferred model)")
+        sp.add_argument("--convention", default="table-3.2", metavar="table-3.2|table-3.4",
+                        help="segment semi-axes as in Table 3.2 (default) or as printed in "
+                             "Table 3.4 (UT c = L17/4, feet c = L29)")
+        sp.add_argument("--json", action="store_true", help="machine-readable JSON on stdout")
+
+    d = sub.add_parser("describe", help="segments, springs, natural frequencies")
+    common(d)
+    d.set_defaults(func=cmd_describe)
+
+    r = sub.add_parser("response", help="transmissibility and apparent mass over a grid")
+    common(r)
+    r.add_argument("--to", default="H", metavar="SEGMENT",
+                   help="segment whose acceleration is compared to the platform's (default H)")
+    r.add_argument("--freqs", required=True, metavar="START:STOP:STEP",
+                   help="frequency grid in Hz, STOP included, e.g. 0.5:40:0.5")
+    r.add_argument("--plot", metavar="OUT.png", help="also write a figure (magnitude, phase)")
+    r.set_defaults(func=cmd_response)
+    return p
+
+
+def _variant(text: str) -> int:
+    from model import VARIANTS
+    try:
+        v = int(str(text).strip())
+    except ValueError:
+        v = None
+    if v not in VARIANTS:
+        raise UserInputError(f"--variant: must be one of 1, 2, 3, 4 (got {text!r})")
+    return v
+
+
+def _convention(text: str) -> str:
+    from model import CONVENTIONS
+    if text not in CONVENTIONS:
+        raise UserInputError(f"--convention: must be one of {', '.join(CONVENTIONS)} "
+                             f"(got {text!r})")
+    return text
+
+
+def parse_freqs(text: str) -> np.ndarray:
+    """``START:STOP:STEP`` (Hz) -> grid from START to STOP inclusive."""
+    parts = str(text).split(":")
+    if len(parts) != 3:
+        raise UserInputError(f"--freqs: expected START:STOP:STEP in Hz (got {text!r})")
+    try:
+        start, stop, step = (float(x) for x in parts)
+    except ValueError:
+        raise UserInputError(f"--freqs: START, STOP and STEP must be numbers (got {text!r})") \
+            from None
+    if not all(math.isfinite(x) for x in (start, stop, step)):
+        raise UserInputError(f"--freqs: values must be finite (got {text!r})")
+    if start < 0:
+        raise UserInputError(f"--freqs: START must be >= 0 Hz (got {start:g})")
+    if step <= 0:
+        raise UserInputError(f"--freqs: STEP must be > 0 Hz (got {step:g})")
+    if stop < start:
+        raise UserInputError(f"--freqs: STOP must be >= START (got {start:g}:{stop:g})")
+    n = int(math.floor((stop - start) / step + 1e-9)) + 1
+    if n > MAX_POINTS:
+        raise UserInputError(f"--freqs: {n} points is too many (at most {MAX_POINTS})")
+    return start + step * np.arange(n)
+
+
+def _build(args):
+    from model import build_model, load_subject
+    variant = _variant(args.variant)
+    convention = _convention(args.convention)
+    subject = load_subject(args.subject)       # SubjectError: user_error, one line
+    return build_model(subject, variant=variant, convention=convention)
+
+
+def _fmt(x, width=9, prec=3):
+    return f"{'-':>{width}}" if x is None else f"{x:{width}.{prec}f}"
+
+
+def cmd_describe(args) -> int:
+    model = _build(args)
+    d = model.to_dict()
+    if args.json:
+        json.dump(d, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 0
+    out = sys.stdout
+    out.write(f"subject {model.subject_id}  variant {model.variant}  ({model.convention})  "
+              f"total mass {model.total_mass_kg:.3f} kg\n\n")
+    out.write(f"{'segment':7s} {'shape':17s} {'a_cm':>8s} {'b_cm':>8s} {'c_cm':>8s} "
+              f"{'vol_cm3':>9s} {'mass_kg':>8s} {'S_kN/m':>10s} {'zeta':>6s} {'B_N.s/m':>9s}\n")
+    for s in model.segments:
+        out.write(f"{s.name:7s} {s.shape or '(from file)':17s} {_fmt(s.a_cm, 8)} "
+                  f"{_fmt(s.b_cm, 8)} {_fmt(s.c_cm, 8)} {_fmt(s.volume_cm3, 9, 1)} "
+                  f"{s.mass_kg:8.3f} {s.stiffness_kN_per_m:10.3f} {s.damping_ratio:6.3f} "
+                  f"{s.damping_N_s_per_m:9.1f}\n")
+    out.write(f"\n{'spring':6s} {'between':10s} {'K_kN/m':>10s} {'C_N.s/m':>10s}\n")
+    for k in model.springs:
+        out.write(f"{k.name:6s} {k.between[0] + '-' + k.between[1]:10s} "
+                  f"{k.stiffness_kN_per_m:10.3f} {k.damping_N_s_per_m:10.2f}\n")
+    out.write("\nnatural frequencies (Hz, undamped): "
+              + ", ".join(f"{f:.2f}" for f in d["natural_frequencies_hz"]) + "\n\nnotes:\n")
+    for n in model.notes:
+        out.write(f"- {n}\n")
+    return 0
+
+
+def cmd_response(args) -> int:
+    from model import SEGMENT_NAMES
+    if args.to not in SEGMENT_NAMES:
+        raise UserInputError(f"--to: unknown segment {args.to!r} (one of "
+                             f"{' '.join(SEGMENT_NAMES)})")
+    freqs = parse_freqs(args.freqs)
+    model = _build(args)
+    t = model.transmissibility(freqs, to=args.to)
+    am = model.apparent_mass_kg(freqs)
+    mag = np.abs(t)
+    phase = np.degrees(np.angle(t))
+    if args.plot:
+        _plot(args.plot, model, args.to, freqs, mag, phase)
+    if args.json:
+        json.dump({"frequency_hz": freqs.tolist(), "transmissibility": mag.tolist(),
+                   "phase_deg": phase.tolist(), "apparent_mass_kg": np.abs(am).tolist()},
+                  sys.stdout)
+        sys.stdout.write("\n")
+        return 0
+    out = sys.stdout
+    out.write(f"# subject {model.subject_id}, variant {model.variant}, {args.to}/platform "
+              f"acceleration; apparent mass at the feet\n")
+    out.write(f"{'f_Hz':>9s} {'|T|':>10s} {'phase_deg':>10s} {'|M_app|_kg':>11s}\n")
+    for f, m, ph, a in zip(freqs, mag, phase, np.abs(am)):
+        out.write(f"{f:9.3f} {m:10.4f} {ph:10.2f} {a:11.3f}\n")
+    return 0
+
+
+def _plot(path, model, to, freqs, mag, phase) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from scipy.signal import find_peaks
+
+    fig, (ax1, ax2) = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
+    ax1.plot(freqs, mag)
+    ax1.set_ylabel(f"|a_{to} / a_platform|")
+    ax1.set_title(f"{model.subject_id}, model {model.variant}")
+    ax1.grid(True, alpha=0.3)
+    peaks, _ = find_peaks(mag)
+    for i in peaks:
+        ax1.annotate(f"{freqs[i]:.1f} Hz\n{mag[i]:.2f}", (freqs[i], mag[i]),
+                     textcoords="offset points", xytext=(4, 4), fontsize=8)
+        ax1.plot(freqs[i], mag[i], "o", ms=4, color="C3")
+    ax2.plot(freqs, phase)
+    ax2.set_ylabel("phase (deg)")
+    ax2.set_xlabel("frequency (Hz)")
+    ax2.grid(True, alpha=0.3)
+    fig.tight_layout()
+    try:
+        fig.savefig(path, dpi=110)
+    except OSError as exc:
+        raise UserInputError(f"--plot: cannot write {path} ({exc.strerror or exc})") from None
+    finally:
+        plt.close(fig)
