@@ -1,0 +1,12 @@
+"""Consumers and readers of the engine's records (see protocols/records.py).
+
+- :mod:`sinks.hdf5`: ``HDF5Sink(path)`` writes the recording (docs/recording-format.md).
+- :mod:`sinks.reader`: ``read_recording``, ``records`` (replay), ``completed_steps``,
+  ``next_step_index`` (resume), ``exposures_today``; ``RecordingError``.
+- :mod:`sinks.console`: ``ConsoleSink(stream)`` prints progress; ``print_recording_path``.
+- :mod:`sinks.layout`: the names and HDF5 types shared by writer and reader.
+- :mod:`sinks.synthetic`: a synthetic session of records for tests and benchmarks.
+
+Modules are imported on use, so ``import sinks`` stays cheap and an optional sink's missing
+dependency (e.g. rerun) cannot break the others.
+"""

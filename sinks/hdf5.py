@@ -1,0 +1,291 @@
+"""HDF5Sink: writes a session's records to one HDF5 file while the sweep runs.
+
+Layout and guarantees: ``docs/recording-format.md`` (names and types in :mod:`sinks.layout`).
+
+Durability: the file is created on the SessionStarted record with every group, dataset and
+attribute it will ever have, then switched to SWMR mode (single writer, multiple readers). From
+then on the writer only appends rows to resizable datasets and rewrites fixed-size attributes in
+place, and calls ``flush()`` after every StepResult, Event, ExposureSummary and SessionEnded and
+after every raw write. A ``kill -9`` at any moment therefore leaves a file that opens (with
+``swmr=True``, or after ``h5clear -s``) and holds every step whose ``handle()`` had returned.
+
+Acquisition path: ``handle(RawBlock)`` only copies the two arrays into a buffer; the buffer is
+written (and flushed) once it holds ``raw_flush_s`` of rig time, and before every other record,
+so raw samples are on disk no later than the step that refers to them.
+
+Nothing is created before SessionStarted: records that arrive earlier are kept and written then,
+and a sink closed without a session leaves no file.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from protocols.records import (STATUSES, Event, ExposureSummary, RawBlock, SessionEnded,
+                               SessionStarted, StepResult)
+from sinks import layout as L
+
+
+class RecordingExistsError(FileExistsError):
+    """The output file exists already; a recording is never overwritten."""
+
+    user_error = True
+
+
+class HDF5Sink:
+    """Sink writing ``path`` (parent folders are created; an existing file is refused).
+
+    ``raw_flush_s``: rig time of raw data buffered before it is written and flushed, s.
+    ``chunk_samples``: HDF5 chunk length of the per-sample raw datasets.
+    """
+
+    def __init__(self, path: str | Path, *, raw_flush_s: float = 0.5, chunk_samples: int = 8192):
+        self.path = Path(path)
+        if self.path.exists():
+            raise RecordingExistsError(
+                f"{self.path}: file exists; a recording is never overwritten (choose another name)")
+        self.raw_flush_s = float(raw_flush_s)
+        self.chunk_samples = int(chunk_samples)
+        self._f: h5py.File | None = None
+        self._pending: list[Any] = []
+        self._raw: list[tuple[int, RawBlock, np.ndarray, np.ndarray]] = []
+        self._raw_buffered = 0            # samples in self._raw
+        self._raw_rows = 0                # samples written to /raw/*
+        self._rows: dict[str, int] = {k: 0 for k in L.TABLES}
+        self._seq = 0
+        self._flush_at = 1 << 62          # buffered samples that trigger a raw write
+        self._rig_time_s = 0.0            # latest rig time seen (for exposure rows)
+        self._ended = False
+        self._closed = False
+        self.flushes = 0                  # count of file flushes (benchmarks, tests)
+
+    # -- the Sink interface -------------------------------------------------------------------
+    def handle(self, record: Any) -> None:
+        if self._closed:
+            raise RuntimeError(f"{self.path}: HDF5Sink.handle() after close()")
+        if isinstance(record, SessionStarted):
+            if self._f is not None:
+                raise RuntimeError(f"{self.path}: a second SessionStarted for one recording")
+            self._open(record)
+            pending, self._pending = self._pending, []
+            for rec in pending:
+                self._dispatch(rec)
+            self._flush()
+        elif self._f is None:
+            self._pending.append(record)
+        else:
+            self._dispatch(record)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        if self._f is None:
+            return                        # no session: no file was created
+        try:
+            self._write_raw()
+            if not self._ended:           # closed after a fault without a SessionEnded record
+                self._set_end_attrs("failed", "recording closed before the session ended", "")
+            self._flush()
+        finally:
+            f, self._f = self._f, None
+            f.close()
+
+    # -- records --------------------------------------------------------------------------------
+    def _dispatch(self, rec: Any) -> None:
+        self._seq += 1
+        if isinstance(rec, RawBlock):
+            feet = np.array(rec.feet_m_s2, dtype=np.float64)
+            head = np.array(rec.head_m_s2, dtype=np.float64)
+            if feet.shape != head.shape or feet.ndim != 1:
+                raise ValueError(f"RawBlock at sample {rec.first_sample}: feet {feet.shape} and "
+                                 f"head {head.shape} must be 1-D of equal length")
+            self._raw.append((self._seq, rec, feet, head))
+            self._raw_buffered += feet.size
+            self._rig_time_s = (rec.first_sample + feet.size) / rec.sample_rate_hz
+            if self._raw_buffered >= self._flush_at:
+                self._write_raw()
+                self._flush()
+            return
+        self._write_raw()
+        if isinstance(rec, StepResult):
+            self._append("steps", (self._seq, *(getattr(rec, n) for n in L.STEP_DTYPE.names[1:])))
+            self._f.attrs.modify("steps_completed", self._rows["steps"])
+            self._rig_time_s = max(self._rig_time_s, rec.rig_time_s)
+        elif isinstance(rec, Event):
+            self._append("events", (self._seq, rec.rig_time_s, rec.kind, rec.message,
+                                    rec.wall_utc, L.to_json(rec.data)))
+            self._rig_time_s = max(self._rig_time_s, rec.rig_time_s)
+        elif isinstance(rec, ExposureSummary):
+            self._append("exposure", (self._seq, self._rig_time_s,
+                                      *(getattr(rec, n) for n in L.EXPOSURE_DTYPE.names[2:])))
+        elif isinstance(rec, SessionEnded):
+            self._end(rec)
+        else:
+            return                        # a record kind this sink does not know: ignored
+        self._flush()
+
+    def _end(self, rec: SessionEnded) -> None:
+        status = rec.status if rec.status in STATUSES and rec.status != "running" else "failed"
+        reason = rec.reason if status == rec.status else f"{rec.reason} (status {rec.status!r})"
+        ex = rec.exposure
+        ex_values = [getattr(ex, n[len("exposure_"):]) if ex else np.nan
+                     for n in L.END_DTYPE.names[7:]]
+        self._append("end", (self._seq, status, reason, rec.rig_time_s, rec.ended_utc,
+                             rec.steps_completed, ex is not None, *ex_values))
+        self._set_end_attrs(status, reason, rec.ended_utc)
+        self._ended = True
+
+    def _set_end_attrs(self, status: str, reason: str, ended_utc: str) -> None:
+        a = self._f.attrs
+        a.modify("end_reason", L.fixed(reason, L.END_REASON_LEN))
+        a.modify("ended_utc", L.fixed(ended_utc, L.ENDED_UTC_LEN))
+        a.modify("status", L.fixed(status, L.STATUS_LEN))   # last: status says the rest is set
+
+    # -- writing --------------------------------------------------------------------------------
+    def _append(self, table: str, row: tuple) -> None:
+        ds = self._f[table]
+        n = self._rows[table]
+        ds.resize((n + 1,))
+        ds[n] = np.array(row, dtype=ds.dtype)
+        self._rows[table] = n + 1
+
+    def _write_raw(self) -> None:
+        if not self._raw:
+            return
+        blocks, self._raw, self._raw_buffered = self._raw, [], 0
+        n0 = self._raw_rows
+        total = sum(b[2].size for b in blocks)
+        per_sample = {
+            "feet": np.concatenate([b[2] for b in blocks]),
+            "head": np.concatenate([b[3] for b in blocks]),
+            "drive_v_peak": np.concatenate([np.full(b[2].size, b[1].drive_v_peak) for b in blocks]),
+            "frequency_hz": np.concatenate([np.full(b[2].size, b[1].frequency_hz) for b in blocks]),
+        }
+        raw = self._f["raw"]
+        for name, data in per_sample.items():
+            ds = raw[name]
+            ds.resize((n0 + total,))
+            ds[n0:] = data
+        table = np.zeros(len(blocks), dtype=L.BLOCK_DTYPE)
+        row = n0
+        for i, (seq, rec, feet, _) in enumerate(blocks):
+            table[i] = (seq, rec.first_sample, row, feet.size, rec.lost_samples,
+                        rec.drive_v_peak, rec.frequency_hz)
+            row += feet.size
+        ds = raw["blocks"]
+        nb = self._rows["raw/blocks"]
+        ds.resize((nb + len(blocks),))
+        ds[nb:] = table
+        if nb == 0:
+            raw.attrs.modify("first_sample", blocks[0][1].first_sample)
+        self._rows["raw/blocks"] = nb + len(blocks)
+        self._raw_rows = n0 + total
+
+    def _flush(self) -> None:
+        self._f.flush()
+        self.flushes += 1
+
+    # -- creating the file ----------------------------------------------------------------------
+    def _open(self, s: SessionStarted) -> None:
+        if self.path.exists():
+            raise RecordingExistsError(
+                f"{self.path}: file exists; a recording is never overwritten (choose another name)")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            f = h5py.File(self.path, "x", libver="latest")
+        except FileExistsError as exc:
+            raise RecordingExistsError(f"{self.path}: file exists; a recording is never "
+                                       "overwritten (choose another name)") from exc
+        try:
+            self._create_layout(f, s)
+            f.swmr_mode = True
+        except BaseException:
+            f.close()
+            self.path.unlink(missing_ok=True)   # never leave a half-made, unusable file
+            raise
+        self._f = f
+        self._flush_at = max(1, int(round(self.raw_flush_s * s.sample_rate_hz)))
+
+    def _create_layout(self, f: h5py.File, s: SessionStarted) -> None:
+        a = f.attrs
+        a["format"] = L.FORMAT
+        a["format_version"] = np.int64(L.FORMAT_VERSION)
+        a.create("status", L.fixed("running", L.STATUS_LEN), dtype=h5py.string_dtype("utf-8", L.STATUS_LEN))
+        a.create("ended_utc", b"", dtype=h5py.string_dtype("utf-8", L.ENDED_UTC_LEN))
+        a.create("end_reason", b"", dtype=h5py.string_dtype("utf-8", L.END_REASON_LEN))
+        a["steps_completed"] = np.int64(0)
+        for name in ("subject_id", "protocol_name", "started_utc", "software_version",
+                     "rig_identity"):
+            a[name] = str(getattr(s, name))
+        a["sample_rate_hz"] = float(s.sample_rate_hz)
+        a["resumed_from"] = s.resumed_from or ""
+        a["first_step_index"] = np.int64(s.first_step_index)
+        a["planned_steps"] = np.int64(len(s.plan))
+        a["writer"] = f"wbvlab sinks.hdf5 (h5py {h5py.version.version}, HDF5 {h5py.version.hdf5_version})"
+
+        raw = f.create_group("raw")
+        raw.attrs["sample_rate_hz"] = float(s.sample_rate_hz)
+        raw.attrs["first_sample"] = np.int64(-1)
+        for name, dtype, units in L.RAW_SAMPLE_DATASETS:
+            ds = raw.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dtype,
+                                    chunks=(self.chunk_samples,))
+            ds.attrs["sample_rate_hz"] = float(s.sample_rate_hz)
+            ds.attrs["units"] = units
+        for table, dtype in L.TABLES.items():
+            f.create_dataset(table, shape=(0,), maxshape=(None,), dtype=dtype,
+                             chunks=(1 if table == "end" else 64,))
+
+        def source(group: str, text: str, **attrs: Any) -> h5py.Group:
+            g = f.create_group(group)
+            g.create_dataset("source", data=text, dtype=L.VSTR)
+            for k, v in attrs.items():
+                g.attrs[k] = v
+            return g
+
+        source("subject", s.subject_source, subject_id=s.subject_id)
+        model = f["subject"].create_group("model")
+        model.create_dataset("parameters_json", data=L.to_json(s.model_parameters), dtype=L.VSTR)
+        _write_tree(model, s.model_parameters)
+        source("protocol", s.protocol_source, name=s.protocol_name)
+        rig = source("rig", s.rig_source, identity=s.rig_identity)
+        if s.sim_truth is not None:
+            rig.create_dataset("sim_truth_json", data=L.to_json(s.sim_truth), dtype=L.VSTR)
+        plan = f.create_group("plan")
+        plan.create_dataset("steps_json", data=L.to_json(list(s.plan)), dtype=L.VSTR)
+        plan.attrs["n_steps"] = np.int64(len(s.plan))
+        _write_columns(plan, s.plan)
+
+
+def _write_tree(group: h5py.Group, tree: dict[str, Any]) -> None:
+    """Numeric leaves of a nested dict as datasets, strings as attributes (JSON is the truth)."""
+    for key, value in tree.items():
+        name = str(key).replace("/", "_") or "_"
+        if isinstance(value, dict):
+            _write_tree(group.create_group(name), value)
+        elif isinstance(value, str):
+            group.attrs[name] = value
+        else:
+            try:
+                arr = np.asarray(value)
+            except (ValueError, TypeError):
+                continue
+            if arr.dtype.kind in "biuf" and arr.size > 0:
+                group.create_dataset(name, data=arr)
+
+
+def _write_columns(group: h5py.Group, plan: tuple[dict[str, Any], ...]) -> None:
+    """The plan as one dataset per key (numbers, or strings) where every step has that key."""
+    if not plan:
+        return
+    keys = [k for k in plan[0] if all(k in step for step in plan)]
+    for key in keys:
+        values = [step[key] for step in plan]
+        name = str(key).replace("/", "_")
+        if all(isinstance(v, (bool, int, float, np.number)) for v in values):
+            group.create_dataset(name, data=np.asarray(values))
+        elif all(isinstance(v, str) for v in values):
+            group.create_dataset(name, data=values, dtype=L.VSTR)

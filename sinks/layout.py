@@ -1,0 +1,94 @@
+"""The names and HDF5 types of a wbvlab recording, shared by the writer and the reader.
+
+``docs/recording-format.md`` is the human description of the same layout; a change here is a
+change of the format (bump :data:`FORMAT_VERSION` when a reader of the old version would
+misread the new file; adding a dataset, attribute or compound field is not such a change).
+
+Every table row carries ``seq``: the position (1, 2, 3, …) of its record in the stream of
+records the engine emitted, so a reader restores the original order across tables. A row whose
+``seq`` is 0 was allocated but never written (the writer died in between) and is ignored.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+from typing import Any
+
+import h5py
+import numpy as np
+
+from protocols.records import ExposureSummary, StepResult
+
+FORMAT = "wbvlab.recording"
+FORMAT_VERSION = 1
+
+#: fixed-size attributes created before SWMR mode and later modified in place (same size).
+STATUS_LEN = 16
+ENDED_UTC_LEN = 40
+END_REASON_LEN = 256
+
+VSTR = h5py.string_dtype("utf-8")
+
+_PY_TO_NP = {"int": np.dtype("i8"), "float": np.dtype("f8"), "str": VSTR, "bool": np.dtype("u1")}
+
+
+def fields_dtype(cls: type, prefix: str = "") -> list[tuple[str, Any]]:
+    """(name, numpy type) for every field of a record dataclass, in declaration order."""
+    out = []
+    for f in dataclasses.fields(cls):
+        t = f.type if isinstance(f.type, str) else f.type.__name__
+        if t not in _PY_TO_NP:
+            continue                    # non-scalar fields (e.g. SessionEnded.exposure) elsewhere
+        out.append((prefix + f.name, _PY_TO_NP[t]))
+    return out
+
+
+STEP_DTYPE = np.dtype([("seq", "i8")] + fields_dtype(StepResult))
+EXPOSURE_DTYPE = np.dtype([("seq", "i8"), ("rig_time_s", "f8")] + fields_dtype(ExposureSummary))
+EVENT_DTYPE = np.dtype([("seq", "i8"), ("rig_time_s", "f8"), ("kind", VSTR), ("message", VSTR),
+                        ("wall_utc", VSTR), ("data_json", VSTR)])
+BLOCK_DTYPE = np.dtype([("seq", "i8"), ("first_sample", "i8"), ("row", "i8"),
+                        ("n_samples", "i8"), ("lost_samples", "i8"),
+                        ("drive_v_peak", "f8"), ("frequency_hz", "f8")])
+END_DTYPE = np.dtype([("seq", "i8"), ("status", VSTR), ("reason", VSTR), ("rig_time_s", "f8"),
+                      ("ended_utc", VSTR), ("steps_completed", "i8"), ("has_exposure", "u1")]
+                     + fields_dtype(ExposureSummary, prefix="exposure_"))
+
+#: per-sample raw datasets under /raw, all the same length, row r <-> sample of /raw/blocks.
+RAW_SAMPLE_DATASETS = (("feet", "f8", "m/s^2"), ("head", "f8", "m/s^2"),
+                       ("drive_v_peak", "f4", "V"), ("frequency_hz", "f4", "Hz"))
+
+TABLES = {"steps": STEP_DTYPE, "events": EVENT_DTYPE, "exposure": EXPOSURE_DTYPE,
+          "raw/blocks": BLOCK_DTYPE, "end": END_DTYPE}
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (set, frozenset)):
+        return sorted(obj)
+    if dataclasses.is_dataclass(obj):
+        return dataclasses.asdict(obj)
+    return str(obj)
+
+
+def to_json(obj: Any) -> str:
+    """JSON text of plain data; numpy values become Python numbers, NaN stays ``NaN``."""
+    return json.dumps(obj, default=_json_default, ensure_ascii=False)
+
+
+def text(value: Any) -> str:
+    """An HDF5 string (bytes, numpy bytes or str) as str, without fixed-size padding."""
+    if isinstance(value, np.ndarray):
+        value = value[()]
+    if isinstance(value, (bytes, np.bytes_)):
+        value = bytes(value).decode("utf-8", errors="replace")
+    return str(value).rstrip("\x00")
+
+
+def fixed(value: str, size: int) -> bytes:
+    """``value`` as UTF-8 cut to at most ``size`` bytes (on a character boundary)."""
+    raw = value.encode("utf-8")[:size]
+    return raw.decode("utf-8", errors="ignore").encode("utf-8")

@@ -1,0 +1,310 @@
+"""Reading wbvlab recordings back: for replay, reports, resume and damping identification.
+
+``read_recording(path)`` -> :class:`Recording` (metadata, steps, events, exposure, raw data);
+``records(path)`` yields the records of :mod:`protocols.records` again in their original order,
+so a replay feeds the same sinks as a live sweep; ``completed_steps`` / ``next_step_index``
+serve ``--resume``; ``exposures_today`` collects a subject's earlier exposure of a day.
+
+A file whose writer died (``kill -9``, power loss) still has ``status == "running"``; it opens
+(SWMR files are opened with ``swmr=True`` when plain read-only is refused) and holds every row
+that was flushed. Rows never completely written are dropped: parallel datasets are cut to the
+shortest, and table rows with ``seq == 0`` are ignored (see :mod:`sinks.layout`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import json
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+import h5py
+import numpy as np
+
+from protocols.records import (Event, ExposureSummary, RawBlock, SessionEnded, SessionStarted,
+                               StepResult)
+from sinks import layout as L
+
+
+class RecordingError(Exception):
+    """Not a wbvlab recording, unreadable, or of a newer format version. One line."""
+
+    user_error = True
+
+
+@dataclass
+class Recording:
+    """One recording file read back. Units as in :mod:`protocols.records` (SI, in the names).
+
+    ``steps``: numpy structured array, one row per completed step, fields of StepResult
+    (+ ``seq``); ``blocks``: one row per RawBlock (first_sample, row, n_samples, lost_samples,
+    drive_v_peak, frequency_hz, seq). The per-sample arrays (``feet_m_s2``, ``head_m_s2``
+    m/s²; ``drive_v_peak`` V peak; ``frequency_hz``) are None until :meth:`load_raw`
+    (``read_recording(load_raw=True)`` loads them at once).
+    """
+
+    path: Path
+    attributes: dict[str, Any]
+    status: str                                   # running / completed / aborted / failed
+    steps: np.ndarray
+    events: list[Event]
+    exposure: list[ExposureSummary]
+    end: SessionEnded | None
+    plan: tuple[dict[str, Any], ...]
+    subject_source: str
+    protocol_source: str
+    rig_source: str
+    model_parameters: dict[str, Any]
+    sim_truth: dict[str, Any] | None
+    blocks: np.ndarray
+    sample_rate_hz: float
+    n_samples: int                                # usable samples in /raw/*
+    feet_m_s2: np.ndarray | None = None
+    head_m_s2: np.ndarray | None = None
+    drive_v_peak: np.ndarray | None = None
+    frequency_hz: np.ndarray | None = None
+    _seqs: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+
+    # metadata shortcuts
+    subject_id = property(lambda self: self.attributes.get("subject_id", ""))
+    protocol_name = property(lambda self: self.attributes.get("protocol_name", ""))
+    started_utc = property(lambda self: self.attributes.get("started_utc", ""))
+    resumed_from = property(lambda self: self.attributes.get("resumed_from") or None)
+    first_step_index = property(lambda self: int(self.attributes.get("first_step_index", 0)))
+
+    @property
+    def interrupted(self) -> bool:
+        """True when the session never ended: its writer died, or is still writing."""
+        return self.status == "running"
+
+    def load_raw(self) -> "Recording":
+        """Read the per-sample arrays (once) and return self."""
+        if self.feet_m_s2 is None:
+            with open_h5(self.path) as f:
+                n = self.n_samples
+                self.feet_m_s2 = f["raw/feet"][:n]
+                self.head_m_s2 = f["raw/head"][:n]
+                self.drive_v_peak = f["raw/drive_v_peak"][:n]
+                self.frequency_hz = f["raw/frequency_hz"][:n]
+        return self
+
+    def sample_index(self) -> np.ndarray:
+        """Acquisition sample-clock index of every raw row (int64), from /raw/blocks."""
+        idx = np.empty(self.n_samples, dtype=np.int64)
+        for b in self.blocks:
+            r, n = int(b["row"]), int(b["n_samples"])
+            idx[r:r + n] = np.arange(b["first_sample"], b["first_sample"] + n)
+        return idx
+
+    def raw_window(self, first_sample: int, last_sample: int) -> tuple[np.ndarray, np.ndarray]:
+        """(feet, head) m/s² of samples first_sample..last_sample inclusive (a step's window)."""
+        self.load_raw()
+        sel = (self.sample_index() >= first_sample) & (self.sample_index() <= last_sample)
+        return self.feet_m_s2[sel], self.head_m_s2[sel]
+
+    def step_results(self) -> list[StepResult]:
+        names = [f.name for f in dataclasses.fields(StepResult)]
+        return [StepResult(**{n: row[n].item() for n in names}) for row in self.steps]
+
+    def session_started(self) -> SessionStarted:
+        a = self.attributes
+        return SessionStarted(
+            subject_id=a["subject_id"], protocol_name=a["protocol_name"],
+            started_utc=a["started_utc"], software_version=a["software_version"],
+            sample_rate_hz=float(a["sample_rate_hz"]), subject_source=self.subject_source,
+            protocol_source=self.protocol_source, rig_source=self.rig_source,
+            model_parameters=self.model_parameters, plan=self.plan,
+            rig_identity=a.get("rig_identity", ""), sim_truth=self.sim_truth,
+            resumed_from=a.get("resumed_from") or None, first_step_index=self.first_step_index)
+
+
+def open_h5(path: str | Path) -> h5py.File:
+    """Open read-only; a file still (or last) open for SWMR writing is opened with swmr=True."""
+    p = Path(path)
+    if not p.is_file():
+        raise RecordingError(f"{p}: no such recording file")
+    try:
+        return h5py.File(p, "r")
+    except OSError as first:
+        try:
+            return h5py.File(p, "r", swmr=True)
+        except OSError:
+            reason = str(first).splitlines()[0] if str(first) else type(first).__name__
+            raise RecordingError(f"{p}: not a readable HDF5 file ({reason})") from None
+
+
+def _json(f: h5py.File, name: str, default: Any) -> Any:
+    if name not in f:
+        return default
+    return json.loads(L.text(f[name][()]))
+
+
+def _table(f: h5py.File, name: str, dtype: np.dtype) -> np.ndarray:
+    if name not in f:
+        return np.zeros(0, dtype=dtype)
+    rows = f[name][:]
+    return rows[rows["seq"] > 0]
+
+
+def _str(v: Any) -> str:
+    return L.text(v)
+
+
+def read_recording(path: str | Path, *, load_raw: bool = False) -> Recording:
+    """Read a recording (also one whose writer was killed); RecordingError if it is not one."""
+    p = Path(path)
+    try:
+        with open_h5(p) as f:
+            rec = _read(p, f)
+    except RecordingError:
+        raise
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise RecordingError(f"{p}: damaged recording ({msg})") from None
+    return rec.load_raw() if load_raw else rec
+
+
+def _read(p: Path, f: h5py.File) -> Recording:
+    attrs = {k: (_str(v) if isinstance(v, (bytes, np.bytes_, str)) else
+                 (v.item() if isinstance(v, np.generic) else v)) for k, v in f.attrs.items()}
+    if attrs.get("format") != L.FORMAT:
+        raise RecordingError(f"{p}: not a wbvlab recording (root attribute 'format' is "
+                             f"{attrs.get('format', 'missing')!r})")
+    version = int(attrs.get("format_version", 0))
+    if version > L.FORMAT_VERSION:
+        raise RecordingError(f"{p}: format_version {version} is newer than this wbvlab reads "
+                             f"({L.FORMAT_VERSION}); update wbvlab")
+    # raw: parallel datasets cut to the shortest, blocks kept only where their samples exist
+    n_raw = min(f[f"raw/{name}"].shape[0] for name, _, _ in L.RAW_SAMPLE_DATASETS)
+    blocks = _table(f, "raw/blocks", L.BLOCK_DTYPE)
+    blocks = blocks[blocks["row"] + blocks["n_samples"] <= n_raw]
+    n_samples = int((blocks["row"] + blocks["n_samples"]).max()) if blocks.size else 0
+
+    ev_rows = _table(f, "events", L.EVENT_DTYPE)
+    events = [Event(rig_time_s=float(r["rig_time_s"]), kind=_str(r["kind"]),
+                    message=_str(r["message"]), wall_utc=_str(r["wall_utc"]),
+                    data=json.loads(_str(r["data_json"]) or "{}")) for r in ev_rows]
+    ex_rows = _table(f, "exposure", L.EXPOSURE_DTYPE)
+    ex_names = [x.name for x in dataclasses.fields(ExposureSummary)]
+    exposure = [ExposureSummary(**{n: float(r[n]) for n in ex_names}) for r in ex_rows]
+    end_rows = _table(f, "end", L.END_DTYPE)
+    end = None
+    if end_rows.size:
+        r = end_rows[-1]
+        ex = (ExposureSummary(**{n: float(r["exposure_" + n]) for n in ex_names})
+              if r["has_exposure"] else None)
+        end = SessionEnded(status=_str(r["status"]), reason=_str(r["reason"]),
+                           rig_time_s=float(r["rig_time_s"]), ended_utc=_str(r["ended_utc"]),
+                           steps_completed=int(r["steps_completed"]), exposure=ex)
+    status = attrs.get("status", "running")
+    if status == "running" and end is not None:
+        status = end.status         # end row flushed, attribute not (cannot happen in v1 writer)
+    steps = _table(f, "steps", L.STEP_DTYPE)
+    return Recording(
+        path=p, attributes=attrs, status=status, steps=steps, events=events, exposure=exposure,
+        end=end, plan=tuple(_json(f, "plan/steps_json", [])),
+        subject_source=_str(f["subject/source"][()]) if "subject/source" in f else "",
+        protocol_source=_str(f["protocol/source"][()]) if "protocol/source" in f else "",
+        rig_source=_str(f["rig/source"][()]) if "rig/source" in f else "",
+        model_parameters=_json(f, "subject/model/parameters_json", {}),
+        sim_truth=_json(f, "rig/sim_truth_json", None), blocks=blocks,
+        sample_rate_hz=float(attrs.get("sample_rate_hz", np.nan)), n_samples=n_samples,
+        _seqs={"steps": steps["seq"], "events": ev_rows["seq"], "exposure": ex_rows["seq"],
+               "end": end_rows["seq"][-1:]})
+
+
+def records(path: str | Path, *, max_block_samples: int | None = None) -> Iterator[Any]:
+    """Yield the session's records again, in the order the engine emitted them.
+
+    RawBlocks are the original blocks; with ``max_block_samples`` an original block longer
+    than that is split into pieces of at most that many samples (order kept).
+    """
+    rec = read_recording(path, load_raw=True)
+    items: list[tuple[int, Any]] = []
+    fs = rec.sample_rate_hz
+    for b in rec.blocks:
+        r, n = int(b["row"]), int(b["n_samples"])
+        step = n if not max_block_samples else int(max_block_samples)
+        for k in range(0, max(n, 1), step):
+            m = min(step, n - k)
+            items.append((int(b["seq"]), RawBlock(
+                first_sample=int(b["first_sample"]) + k, sample_rate_hz=fs,
+                feet_m_s2=rec.feet_m_s2[r + k:r + k + m].copy(),
+                head_m_s2=rec.head_m_s2[r + k:r + k + m].copy(),
+                drive_v_peak=float(b["drive_v_peak"]), frequency_hz=float(b["frequency_hz"]),
+                lost_samples=int(b["lost_samples"]) if k == 0 else 0)))
+    for seqs, values in ((rec._seqs["steps"], rec.step_results()),
+                         (rec._seqs["events"], rec.events),
+                         (rec._seqs["exposure"], rec.exposure),
+                         (rec._seqs["end"], [rec.end] if rec.end else [])):
+        items.extend(zip((int(s) for s in seqs), values))
+    items.sort(key=lambda item: item[0])      # stable: split raw pieces keep their order
+    yield rec.session_started()
+    for _, value in items:
+        yield value
+
+
+def _chain(path: Path) -> Iterator[Recording]:
+    """This recording, then the one it resumed from, and so on (missing links end the chain)."""
+    seen: set[Path] = set()
+    p: Path | None = Path(path)
+    while p is not None and p.resolve() not in seen:
+        seen.add(p.resolve())
+        rec = read_recording(p)
+        yield rec
+        nxt = rec.resumed_from
+        p = None
+        if nxt:
+            for cand in (Path(nxt), Path(path).parent / Path(nxt).name):
+                if cand.is_file():
+                    p = cand
+                    break
+            else:
+                warnings.warn(f"{rec.path}: resumed from {nxt}, which is not found", stacklevel=3)
+
+
+def completed_steps(path: str | Path, *, follow_chain: bool = True) -> set[int]:
+    """Plan indices completed in this recording (and in those it resumed from)."""
+    chain = _chain(Path(path)) if follow_chain else iter([read_recording(path)])
+    return {int(i) for rec in chain for i in rec.steps["index"]}
+
+
+def next_step_index(path: str | Path) -> int:
+    """Plan index a resume of ``path`` starts at: after the last completed step of the chain,
+    or this recording's first step when none was completed."""
+    done = completed_steps(path)
+    return max(done) + 1 if done else read_recording(path).first_step_index
+
+
+def exposures_today(out_dir: str | Path, subject_id: str,
+                    date_utc: _dt.date | str) -> list[ExposureSummary]:
+    """The latest ExposureSummary (cumulative per session) of every recording in ``out_dir``
+    of ``subject_id`` started on the UTC day ``date_utc``, oldest first. Files that are not
+    readable recordings are skipped with a warning (never an exception)."""
+    day = date_utc if isinstance(date_utc, _dt.date) else _dt.date.fromisoformat(str(date_utc)[:10])
+    if isinstance(day, _dt.datetime):
+        day = day.astimezone(_dt.timezone.utc).date() if day.tzinfo else day.date()
+    found: list[tuple[str, ExposureSummary]] = []
+    for p in sorted(Path(out_dir).glob("*.h5")):
+        try:
+            rec = read_recording(p)
+        except Exception as exc:  # noqa: BLE001 - a bad file must not stop the scan
+            warnings.warn(f"skipping {p}: {exc}", stacklevel=2)
+            continue
+        if rec.subject_id != subject_id or _utc_day(rec.started_utc) != day:
+            continue
+        if not rec.exposure:
+            warnings.warn(f"{p}: no exposure figures recorded; not counted", stacklevel=2)
+            continue
+        found.append((rec.started_utc, rec.exposure[-1]))
+    return [ex for _, ex in sorted(found, key=lambda item: item[0])]
+
+
+def _utc_day(iso: str) -> _dt.date | None:
+    try:
+        t = _dt.datetime.fromisoformat(iso.replace("Z", "+00:00"))
+    except ValueError:
+        return None
+    return t.astimezone(_dt.timezone.utc).date() if t.tzinfo else t.date()
