@@ -1,0 +1,196 @@
+"""Whole-body vibration exposure: ISO 2631-1 Wk weighting, A(8) and VDV, daily limits.
+
+Wk (vertical, standing/seated; ISO 2631-1:1997 Annex A, ISO 8041) is the product of
+band-limiting (2nd-order high-pass f1 = 0.4 Hz and low-pass f2 = 100 Hz, Q1 = Q2 = 1/√2), an
+acceleration-velocity transition (f3 = f4 = 12.5 Hz, Q4 = 0.63) and an upward step
+(f5 = 2.37 Hz, Q5 = 0.91, f6 = 3.35 Hz, Q6 = 0.91), gain K = 1.
+:func:`wk_gain` is its analytic magnitude; :func:`wk_sos` realises it digitally as second-order
+sections, each analog section mapped by the bilinear transform prewarped at that section's own
+characteristic frequency (the unwarped bilinear transform is several percent off near 80 Hz at
+1 kHz sampling).
+
+Exposure (EU directive 2002/44/EC): A(8) = a_w √(T / 8 h) with a_w the Wk-weighted rms over the
+exposure time T; several exposures of a day combine as the energy sum √(Σ A(8)_i²). The
+vibration dose value VDV = (∫ a_w(t)⁴ dt)^¼ in m/s^1.75; doses combine as (Σ VDV_i⁴)^¼.
+A sine of weighted peak â for T seconds has a_w = â/√2 and VDV = â (3T/8)^¼.
+Units: m/s², Hz, s; VDV in m/s^1.75.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Iterable
+
+import numpy as np
+from scipy import signal
+
+EIGHT_HOURS_S = 8 * 3600.0
+F1, F2, F3, F4, F5, F6 = 0.4, 100.0, 12.5, 12.5, 2.37, 3.35
+Q1 = Q2 = 1.0 / math.sqrt(2.0)
+Q4, Q5, Q6 = 0.63, 0.91, 0.91
+K = 1.0
+
+
+def _sections() -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """Analog sections (b, a) in s (rad/s), each with its prewarping frequency (Hz)."""
+    w = {k: 2 * math.pi * v for k, v in dict(f1=F1, f2=F2, f3=F3, f4=F4, f5=F5, f6=F6).items()}
+    hp = (np.array([1.0, 0.0, 0.0]), np.array([1.0, w["f1"] / Q1, w["f1"] ** 2]), F1)
+    lp = (np.array([0.0, 0.0, w["f2"] ** 2]), np.array([1.0, w["f2"] / Q2, w["f2"] ** 2]), F2)
+    # transition: (1 + s/w3) / (1 + s/(Q4 w4) + s²/w4²)
+    tr = (np.array([0.0, 1.0 / w["f3"], 1.0]), np.array([1.0 / w["f4"] ** 2, 1.0 / (Q4 * w["f4"]), 1.0]), F4)
+    # upward step: (1 + s/(Q5 w5) + s²/w5²)/(1 + s/(Q6 w6) + s²/w6²) (w5/w6)², i.e. the ratio
+    # of the monic polynomials (gain (f5/f6)² = 0.5 at dc, 1 at high frequency)
+    st = (np.array([1.0, w["f5"] / Q5, w["f5"] ** 2]) * K,
+          np.array([1.0, w["f6"] / Q6, w["f6"] ** 2]), math.sqrt(F5 * F6))
+    return [hp, lp, tr, st]
+
+
+def wk_gain(freq_hz) -> np.ndarray | float:
+    """|Wk(j 2π f)| (analytic), dimensionless; f in Hz (scalar or array)."""
+    f = np.asarray(freq_hz, dtype=float)
+    s = 2j * np.pi * f
+    h = np.ones_like(s)
+    for b, a, _ in _sections():
+        h = h * np.polyval(b, s) / np.polyval(a, s)
+    g = np.abs(h)
+    return float(g) if g.ndim == 0 else g
+
+
+def wk_sos(fs: float) -> np.ndarray:
+    """Wk as digital second-order sections (scipy ``sos`` layout, shape (4, 6)) at fs (Hz).
+
+    Sections whose prewarp frequency is at or above 0.45 fs (the 100 Hz low-pass at low sample
+    rates) are prewarped at 0.45 fs instead. Agreement with :func:`wk_gain` is tested to 80 Hz.
+    """
+    if not (fs > 0 and math.isfinite(fs)):
+        raise ValueError(f"fs must be positive and finite (got {fs})")
+    rows = []
+    for b, a, f_warp in _sections():
+        fw = min(f_warp, 0.45 * fs)
+        ww = 2 * math.pi * fw
+        k = ww / math.tan(ww / (2 * fs))          # prewarped bilinear: s = k (z-1)/(z+1)
+        bz, az = signal.bilinear(b, a, fs=k / 2)
+        bz = np.pad(bz, (3 - len(bz), 0)) if len(bz) < 3 else bz
+        rows.append(np.concatenate([bz / az[0], az / az[0]]))
+    return np.array(rows)
+
+
+def weighted(x, fs: float) -> np.ndarray:
+    """The Wk-weighted signal (m/s²). Lost samples (NaN) are filled by linear interpolation
+    first (conservative for exposure: a gap is not counted as stillness)."""
+    x = np.asarray(x, dtype=float)
+    good = np.isfinite(x)
+    if not good.all():
+        if not good.any():
+            return np.zeros_like(x)
+        idx = np.arange(x.size)
+        x = np.interp(idx, idx[good], x[good])
+    return signal.sosfilt(wk_sos(fs), x)
+
+
+def weighted_rms(x, fs: float) -> float:
+    """Wk-weighted rms acceleration a_w of x (m/s²) sampled at fs (Hz), m/s² rms."""
+    y = weighted(x, fs)
+    return float(np.sqrt(np.mean(y ** 2))) if y.size else 0.0
+
+
+def a8(aw_rms: float, duration_s: float) -> float:
+    """Daily exposure A(8) = a_w √(T / 8 h), m/s² (a_w in m/s² rms, T in s)."""
+    return float(aw_rms) * math.sqrt(float(duration_s) / EIGHT_HOURS_S)
+
+
+def combine_a8(values: Iterable[float]) -> float:
+    """A(8) of several exposures in one day: √(Σ A(8)_i²), m/s²."""
+    return math.sqrt(sum(float(v) ** 2 for v in values))
+
+
+def vdv(x, fs: float) -> float:
+    """Vibration dose value (∫ a_w⁴ dt)^¼ of x (m/s²) at fs (Hz), m/s^1.75."""
+    y = weighted(x, fs)
+    return float(np.sum(y ** 4) / fs) ** 0.25
+
+
+def vdv_sine(a_peak: float, f: float, duration_s: float) -> float:
+    """VDV of a sine of a_peak (m/s² peak, unweighted) at f (Hz) for duration_s (s), m/s^1.75."""
+    return float(a_peak) * float(wk_gain(f)) * (3.0 * float(duration_s) / 8.0) ** 0.25
+
+
+def combine_vdv(values: Iterable[float]) -> float:
+    """VDV of several exposures: (Σ VDV_i⁴)^¼, m/s^1.75."""
+    return sum(float(v) ** 4 for v in values) ** 0.25
+
+
+@dataclass(frozen=True)
+class PredictedExposure:
+    motion_s: float         # time with the drive on, s
+    aw_m_s2_rms: float      # Wk-weighted rms over motion_s, m/s² rms
+    a8_m_s2: float          # A(8) of this exposure, m/s²
+    vdv_m_s175: float       # VDV of this exposure, m/s^1.75
+
+
+def predict_sine_exposure(segments: Iterable[tuple[float, float, float]]) -> PredictedExposure:
+    """Exposure of a sequence of sines, each (a_peak m/s² peak, f Hz, duration s)."""
+    t = energy = dose = 0.0
+    for a_peak, f, dur in segments:
+        aw_peak = float(a_peak) * float(wk_gain(f))
+        t += dur
+        energy += (aw_peak ** 2 / 2.0) * dur
+        dose += aw_peak ** 4 * 3.0 * dur / 8.0
+    aw = math.sqrt(energy / t) if t > 0 else 0.0
+    return PredictedExposure(motion_s=t, aw_m_s2_rms=aw, a8_m_s2=a8(aw, t), vdv_m_s175=dose ** 0.25)
+
+
+@dataclass(frozen=True)
+class ExposureCheck:
+    status: str             # "ok", "warning" or "refuse"
+    reason: str             # one line
+    a8_today_m_s2: float    # earlier today combined with this one, m/s²
+    vdv_today_m_s175: float
+
+    @property
+    def ok(self) -> bool:
+        return self.status != "refuse"
+
+
+def _get(obj: Any, *names: str) -> float:
+    for n in names:
+        v = obj.get(n) if isinstance(obj, dict) else getattr(obj, n, None)
+        if v is not None:
+            return float(v)
+    raise TypeError(f"{obj!r} has none of {names}")
+
+
+def check_exposure(predicted: Any, earlier_today: Iterable[Any], limits: Any) -> ExposureCheck:
+    """Judge today's exposure of a subject if this protocol runs.
+
+    ``predicted``: this session's exposure (anything with ``a8_m_s2`` and ``vdv_m_s175``, e.g.
+    :class:`PredictedExposure`); ``earlier_today``: the same for earlier sessions of the subject
+    today (e.g. ``records.ExposureSummary``, dicts, or ``(a8, vdv)`` pairs); ``limits``: a
+    ``spec.ExposureLimits`` (or mapping with its field names). Refuses when today's A(8) or VDV
+    including this session would exceed the limit value, warns above the action value.
+    """
+    pairs = [(float(e[0]), float(e[1])) if isinstance(e, (tuple, list))
+             else (_get(e, "a8_m_s2"), _get(e, "vdv_m_s175")) for e in earlier_today]
+    a8_now, vdv_now = _get(predicted, "a8_m_s2"), _get(predicted, "vdv_m_s175")
+    a8_before = combine_a8(p[0] for p in pairs)
+    vdv_before = combine_vdv(p[1] for p in pairs)
+    a8_day = combine_a8([a8_before, a8_now])
+    vdv_day = combine_vdv([vdv_before, vdv_now])
+    lim = {n: _get(limits, n) for n in ("a8_action_m_s2", "a8_limit_m_s2",
+                                        "vdv_action_m_s175", "vdv_limit_m_s175")}
+    a8_txt = (f"today's A(8) would be {a8_day:.3g} m/s² (earlier {a8_before:.3g}, "
+              f"this protocol {a8_now:.3g})")
+    vdv_txt = (f"today's VDV would be {vdv_day:.3g} m/s^1.75 (earlier {vdv_before:.3g}, "
+               f"this protocol {vdv_now:.3g})")
+    if a8_day > lim["a8_limit_m_s2"]:
+        st, why = "refuse", f"{a8_txt}, above the limit value {lim['a8_limit_m_s2']:g} m/s²"
+    elif vdv_day > lim["vdv_limit_m_s175"]:
+        st, why = "refuse", f"{vdv_txt}, above the limit value {lim['vdv_limit_m_s175']:g} m/s^1.75"
+    elif a8_day > lim["a8_action_m_s2"]:
+        st, why = "warning", f"{a8_txt}, above the action value {lim['a8_action_m_s2']:g} m/s²"
+    elif vdv_day > lim["vdv_action_m_s175"]:
+        st, why = "warning", f"{vdv_txt}, above the action value {lim['vdv_action_m_s175']:g} m/s^1.75"
+    else:
+        st, why = "ok", (f"today's A(8) {a8_day:.3g} m/s² and VDV {vdv_day:.3g} m/s^1.75 are "
+                         "below the action values")
+    return ExposureCheck(st, why, a8_day, vdv_day)
