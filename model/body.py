@@ -438,6 +438,10 @@ def build_model(subject: Subject | str, variant: int = 3,
         axes = (_mixed_axes_cm if variant == 4 else _ellipsoid_axes_cm)(s, convention)
         for name in SEGMENT_NAMES:
             shape, a, b, c = axes[name]
+            if not all(math.isfinite(x) and x > 0 for x in (a, b, c)):
+                raise SubjectError(src, f"anthropometry_cm ({name})",
+                                   f"segment {name} would have semi-axes a={a:.4g} b={b:.4g} "
+                                   f"c={c:.4g} cm; all must be positive")
             geo[name] = (shape, a, b, c)
             vol_m3[name] = geometry.volume_m3(shape, a / 100, b / 100, c / 100)
         total_v = sum(vol_m3.values())
