@@ -51,6 +51,11 @@ class Step:
     predicted_phase_deg: float | None          # arg(H/F) of the model, degrees, (-180, 180]
 
     @property
+    def target_m_s2_peak(self) -> float:
+        """Alias of ``level_m_s2_peak`` (the name ``records.StepResult`` uses)."""
+        return self.level_m_s2_peak
+
+    @property
     def predicted_motion_s(self) -> float:
         """Predicted time with the drive on for this step (ramps, convergence, settle, dwell), s."""
         return self.ramp_in_s + LEVEL_CONTROL_S + self.settle_s + self.measure_s + self.ramp_out_s
