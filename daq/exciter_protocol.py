@@ -179,3 +179,60 @@ def parse_error(text: str) -> tuple[int, str]:
     if not sep or len(msg) < 2 or msg[0] != '"' or msg[-1] != '"':
         raise ValueError(f"not an error entry: {text!r}")
     return int(code_text), msg[1:-1]
+
+
+# --- Added by the driver layer (issue 3): request formatting and reply parsing, so the driver,
+# --- the simulated rig and independent clients share one spelling. Nothing above changed.
+
+#: prefix of an error reply line: ``ERR <code>,"<text>"``
+ERR_PREFIX = "ERR "
+
+
+def format_command(header: str, arg: float | bool | None = None) -> str:
+    """The request line (without line end) the host sends for ``header`` with ``arg``.
+
+    Numbers use :func:`format_number` (6 decimals); on/off arguments are ``ON``/``OFF``.
+    Raises ValueError for an unknown header, a missing/extra argument or a non-finite number.
+    """
+    cmd = COMMAND_BY_HEADER.get(header)
+    if cmd is None:
+        raise ValueError(f"unknown command header {header!r}")
+    if cmd.arg is None:
+        if arg is not None:
+            raise ValueError(f"{header} takes no argument")
+        return header
+    if arg is None:
+        raise ValueError(f"{header} needs an argument")
+    if cmd.arg == "onoff":
+        return f"{header} {'ON' if arg else 'OFF'}"
+    value = float(arg)
+    if value != value or value in (float("inf"), float("-inf")):
+        raise ValueError(f"{header}: argument must be finite (got {value})")
+    return f"{header} {format_number(value)}"
+
+
+def parse_number(text: str) -> float:
+    """A numeric reply (``FREQ?``, ``VOLT?``, ...); ValueError unless a finite decimal number."""
+    value = float(text)
+    if value != value or value in (float("inf"), float("-inf")) or not text.strip():
+        raise ValueError(f"not a finite number: {text!r}")
+    return value
+
+
+def parse_onoff(text: str) -> bool:
+    """The reply of ``OUTP?``: ``1`` or ``0``; ValueError otherwise."""
+    if text == "1":
+        return True
+    if text == "0":
+        return False
+    raise ValueError(f"not 0 or 1: {text!r}")
+
+
+def parse_status(text: str) -> Status:
+    """The reply of ``STAT?``: a decimal integer of :class:`Status` bits; ValueError otherwise."""
+    if not text.isdigit():
+        raise ValueError(f"not a status integer: {text!r}")
+    value = int(text)
+    if value >= 128:
+        raise ValueError(f"status has undefined bits: {text!r}")
+    return Status(value)
