@@ -114,9 +114,10 @@ class SweepEngine:
         self.output_is_on = False
         self.results: list[R.StepResult] = []
         self.status, self.reason, self.interrupted = "running", "", False
+        self.fault_kind = ""
         self._pause = threading.Event()
         self._stop = threading.Event()
-        self._steps_since_rest = 0
+        self.startup_warnings: list[str] = []     # emitted as Events right after SessionStarted
 
     # ------------------------------------------------------------------ public API
     def request_pause(self) -> None:
@@ -152,10 +153,13 @@ class SweepEngine:
             self.status, self.reason = "completed", f"{len(self.results)} steps completed"
         except KeyboardInterrupt:
             self.status, self.reason, self.interrupted = "aborted", "interrupted (Ctrl-C)", True
+            self.fault_kind = "interrupt"
         except (SafetyFault, DaqError, OperatorAbort) as exc:
             self.status, self.reason = "aborted", f"{type(exc).__name__}: {exc}"
+            self.fault_kind = getattr(exc, "kind", type(exc).__name__)
         except BaseException as exc:  # noqa: BLE001 - a bug: stop safely, then re-raise
             self.status, self.reason, bug = "failed", f"{type(exc).__name__}: {exc}", exc
+            self.fault_kind = "exception"
         finally:
             if self.status != "completed":
                 self._emergency_stop(self.reason)
@@ -303,6 +307,8 @@ class SweepEngine:
         identity = ex.identify()
         self.started = dataclasses.replace(self.started, rig_identity=identity)
         self._emit(self.started)
+        for text in self.startup_warnings:
+            self.event("warning", text)
         ex.abort()                       # whatever a previous session left: drive off
         ex.reset()
         ex.clear()
@@ -322,7 +328,8 @@ class SweepEngine:
 
     @property
     def max_drive(self) -> float:
-        lim = getattr(self.rig.config, "max_drive_v_peak", None) if hasattr(self.rig, "config") else None
+        limits = getattr(getattr(self.rig, "config", None), "limits", None)
+        lim = getattr(limits, "max_drive_v_peak", None)
         return min(self.protocol.max_drive_v_peak, float(lim) if lim else math.inf)
 
     def _loop_check(self) -> None:
@@ -380,7 +387,7 @@ class SweepEngine:
             self._run_for(chunk, "idle")
             left -= chunk
             if left > 1e-9:
-                self.event("rest", f"rest: {left:.0f} s left", left_s=left)
+                self.event("rest", "countdown", remaining_s=left)
         if self.operator.interactive:
             self.operator.prompt("rest over: press Enter to continue")
             self.event("rest", "rest over: waiting for the operator")
@@ -485,7 +492,7 @@ class SweepEngine:
             self.ex.abort()              # first: nothing may delay the stop
         except Exception as exc:  # noqa: BLE001 - keep trying to verify
             abort_error = exc
-        self._emit_safe(R.Event(self.rig_time_s, "fault", cause, utc_now()))
+        self._emit_safe(R.Event(self.rig_time_s, "fault", cause, utc_now(), {"fault": self.fault_kind}))
         verified, last_error, stream_ok = False, None, True
         while time.monotonic() - t0 < self.opt.stop_timeout_wall_s:
             try:

@@ -153,14 +153,17 @@ class FakeAcquisition:
         rig, ex, fs = self.rig, self.rig.exciter, self.sample_rate_hz
         feet = np.empty(n)
         head = np.empty(n)
-        for k in range(n):
-            ex.advance(1.0 / fs)
-            self.phase += 2 * math.pi * ex.freq / fs
+        sub = 10                                    # the drive is updated every 10 samples
+        for k0 in range(0, n, sub):
+            m = min(sub, n - k0)
+            ex.advance(m / fs)
+            ph = self.phase + 2 * math.pi * ex.freq / fs * np.arange(1, m + 1)
+            self.phase = float(ph[-1])
             a = ex.actual / rig.gain(ex.freq) if ex.on else 0.0
             t = rig.t_of(ex.freq)
-            feet[k] = a * math.cos(self.phase)
-            head[k] = abs(t) * a * math.cos(self.phase + np.angle(t))
-            rig.t += 1.0 / fs
+            feet[k0:k0 + m] = a * np.cos(ph)
+            head[k0:k0 + m] = abs(t) * a * np.cos(ph + np.angle(t))
+            rig.t += m / fs
         feet += rig.rng.normal(0, rig.noise, n)
         head += rig.rng.normal(0, rig.noise, n)
         if rig.head_scale != 1.0:

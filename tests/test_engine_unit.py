@@ -1,0 +1,204 @@
+"""Engine logic against an in-process fake rig (tests/test_engine_fakes.py): deterministic,
+fast. The real drivers and the simulated rig are exercised in test_engine_sim.py and
+test_sweep_cli.py; these tests pin the engine's own decisions."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from daq.errors import DeviceTimeout
+from protocols import records as R
+from protocols.engine import EngineOptions, Operator, SweepEngine
+from protocols.level import GainMemory, LevelController, fit_amplitude
+from protocols.plan import make_plan
+from protocols.spec import load_protocol, parse_protocol
+from test_engine_fakes import FakeRig, ListSink, default_t
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def make_engine(rig=None, protocol="quick", predict=default_t, options=EngineOptions(), **kw):
+    p = load_protocol(protocol) if isinstance(protocol, str) else protocol
+    plan = make_plan(p)
+    rig = rig or FakeRig()
+    sink = ListSink()
+    st = R.SessionStarted("s1", p.name, "2026-01-01T00:00:00+00:00", "0", 1000.0, "", "", "", {},
+                          tuple(s.to_dict() for s in plan))
+    eng = SweepEngine(rig, plan, [sink], protocol=p, predict=predict, started=st,
+                      options=options, **kw)
+    return eng, rig, sink
+
+
+def test_completes_quick_with_level_and_transmissibility():
+    eng, rig, sink = make_engine()
+    end = eng.run()
+    assert end.status == "completed" and end.steps_completed == 5
+    steps = sink.of(R.StepResult)
+    assert [s.frequency_hz for s in steps] == [4.0, 6.0, 10.0, 18.0, 30.0]
+    for s in steps:
+        assert abs(s.level_error_fraction) <= 0.02
+        assert s.level_updates <= 3
+        t = default_t(s.frequency_hz)
+        assert abs(s.transmissibility / abs(t) - 1) < 0.01
+        assert abs(s.phase_deg - math.degrees(np.angle(t))) < 1.0
+    assert np.median([s.level_updates for s in steps]) <= 2
+    assert sink.closed == 1 and isinstance(sink.records[-1], R.SessionEnded)
+    assert not rig.exciter.on and rig.exciter.actual == 0.0
+
+
+def test_rest_taken_where_plan_says_with_drive_off():
+    eng, rig, sink = make_engine()
+    eng.run()
+    rests = [e for e in sink.of(R.Event) if e.kind == "rest"]
+    assert rests and rests[0].data["duration_s"] == 3.0
+    # the rest lies between step 3 and step 4, and the drive is off during it
+    steps = sink.of(R.StepResult)
+    t_rest = rests[0].rig_time_s
+    assert steps[2].rig_time_s <= t_rest < steps[3].rig_time_s
+    blocks = [b for b in sink.of(R.RawBlock) if t_rest + 0.1 < b.rig_time_s < t_rest + 2.9]
+    assert blocks and all(b.drive_v_peak == 0 for b in blocks)
+    assert max(np.max(np.abs(b.feet_m_s2)) for b in blocks) < 0.1   # only noise
+
+
+def test_heartbeat_during_rest_keeps_watchdog_happy():
+    p = load_protocol("quick")
+    p = dataclasses.replace(p, rest=dataclasses.replace(p.rest, duration_s=12.0))
+    eng, rig, sink = make_engine(protocol=p)
+    assert eng.run().status == "completed"       # the fake trips after 2 s without a command
+
+
+def test_pause_resume_at_step_boundary_reconverges():
+    eng, rig, sink = make_engine()
+    n_steps = []
+
+    def hook(r):
+        done = len(sink.of(R.StepResult))
+        if done == 1 and not n_steps:
+            eng.request_pause()
+            n_steps.append(r.t)
+        paused = [e for e in sink.of(R.Event) if e.kind == "pause"]
+        if paused and eng._pause.is_set() and r.t > paused[0].rig_time_s + 5.0:
+            assert not rig.exciter.on           # paused with the drive off, heartbeat kept
+            eng.resume()
+    rig.hooks.append(hook)
+    assert eng.run().status == "completed"
+    kinds = [e.kind for e in sink.of(R.Event)]
+    assert "pause" in kinds and "resume" in kinds
+    ev = {e.kind: e for e in sink.of(R.Event) if e.kind in ("pause", "resume")}
+    steps = sink.of(R.StepResult)
+    assert steps[1].rig_time_s <= ev["pause"].rig_time_s < ev["resume"].rig_time_s < steps[2].rig_time_s
+    assert ev["resume"].rig_time_s - ev["pause"].rig_time_s >= 5.0
+    # after the pause the step started from a ramp (output on again), not a stale drive
+    drive_events = [e for e in sink.of(R.Event) if e.kind == "drive" and
+                    ev["resume"].rig_time_s <= e.rig_time_s < steps[2].rig_time_s]
+    assert any("output on" in e.message for e in drive_events)
+    assert abs(steps[2].level_error_fraction) <= 0.02
+
+
+@pytest.mark.parametrize("fault", ["estop", "serial_dead", "overlevel", "exception", "interrupt"])
+def test_fault_mid_step_stops_drive(fault):
+    eng, rig, sink = make_engine()
+
+    def hook(r):
+        if len(sink.of(R.StepResult)) == 2 and r.exciter.on and not getattr(r, "_done", False):
+            r._done = True
+            if fault == "estop":
+                r.exciter.estop = True
+                r.exciter._off_pending = True
+                r.exciter.target = 0.0
+            elif fault == "serial_dead":
+                r.exciter.dead = True
+            elif fault == "overlevel":
+                r.gain = lambda f: 0.05            # the rig suddenly 7x more efficient
+            elif fault == "exception":
+                raise RuntimeError("bug in a sink")
+            elif fault == "interrupt":
+                raise KeyboardInterrupt
+    rig.hooks.append(hook)
+    if fault == "exception":
+        with pytest.raises(RuntimeError):
+            eng.run()
+    else:
+        end = eng.run()
+        assert end.status == "aborted"
+        assert end.steps_completed == 2
+    end = sink.of(R.SessionEnded)[-1]
+    assert sink.closed == 1
+    assert len(sink.of(R.StepResult)) == 2
+    ab = [e for e in sink.of(R.Event) if e.kind == "abort"]
+    assert ab
+    if fault == "serial_dead":
+        assert not ab[0].data["verified"] and "NOT VERIFIED" in ab[0].message
+    else:
+        assert ab[0].data["verified"] and ab[0].data["drive_off_s"] <= 0.5
+        assert not rig.exciter.on
+    if fault == "interrupt":
+        assert eng.interrupted and "Ctrl-C" in end.reason
+    if fault == "exception":
+        assert end.status == "failed"
+
+
+def test_swapped_channels_refused_by_loop_check():
+    rig = FakeRig()
+    rig.swap = True
+    eng, rig, sink = make_engine(rig=rig)
+    end = eng.run()
+    assert end.status == "aborted" and "swapped" in end.reason
+    assert not sink.of(R.StepResult) and not rig.exciter.on
+
+
+def test_dead_head_sensor_refused_by_loop_check():
+    rig = FakeRig()
+    rig.head_scale = 0.0
+    eng, rig, sink = make_engine(rig=rig)
+    end = eng.run()
+    assert end.status == "aborted" and "head sensor" in end.reason
+
+
+def test_unreachable_level_is_drive_saturation_fault():
+    rig = FakeRig(gain=lambda f: 3.5)               # 0.3 g would need 10 V > max drive 8 V
+    eng, rig, sink = make_engine(rig=rig)
+    end = eng.run()
+    assert end.status == "aborted" and ("saturation" in end.reason or "implausibly" in end.reason
+                                        or "max drive" in end.reason)
+    assert not rig.exciter.on
+
+
+def test_operator_confirms_after_rest():
+    class Op(Operator):
+        interactive = True
+        polls = 0
+
+        def prompt(self, m):
+            self.prompted = m
+
+        def confirmed(self):
+            self.polls += 1
+            return self.polls > 20                  # 20 blocks = 1 s of rig time
+    op = Op()
+    eng, rig, sink = make_engine(operator=op)
+    assert eng.run().status == "completed"
+    assert op.polls == 21 and "Enter" in op.prompted
+
+
+def test_level_controller_bounds_and_gain_memory():
+    c = LevelController(3.0, 0.02, 8.0)
+    assert c.update(1.0, 1.0) == 2.0                # ×3 bounded to ×2
+    assert c.update(1.0, 12.0) == 0.5               # ÷4 bounded to ÷2
+    assert abs(c.update(1.0, 2.9) - 3.0 / 2.9) < 1e-12
+    g = GainMemory()
+    g.remember(10.0, 1.0, 2.0)
+    g.remember(20.0, 2.0, 2.0)
+    assert abs(g.predict(14.142) - 0.7071) < 1e-3   # log-log interpolation
+    assert g.aim(14.0) > 0.9 and g.aim(40.0) < 0.9
+
+
+def test_fit_amplitude_whole_cycles_with_gaps():
+    fs, f = 1000.0, 7.3
+    t = np.arange(2000) / fs
+    x = 2.5 * np.cos(2 * np.pi * f * t + 0.3) + 0.4
+    x[100:140] = np.nan
+    assert abs(fit_amplitude(x, fs, f) - 2.5) < 1e-9

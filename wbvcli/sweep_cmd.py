@@ -1,0 +1,52 @@
+"""`wbv sweep`: a stepped-sine sweep of a subject on the simulated rig or real hardware.
+
+Thin: parses arguments into :class:`protocols.session.SweepOptions` and hands over to
+:func:`protocols.session.run_sweep`. Exit status: 0 completed; 2 user error (nothing moved, no
+file); 3 aborted (rig fault, safety limit, operator); 130 interrupted (Ctrl-C). While it runs,
+SIGUSR1 (``kill -USR1 PID``) toggles pause/resume at the next step boundary.
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "sweep", help="run a stepped-sine sweep at constant feet acceleration",
+        description="Run a stepped-sine sweep of a subject at a constant feet acceleration, "
+                    "recorded to HDF5. Default rig: the simulated rig, started by this command. "
+                    "Exit status: 0 completed, 2 user error, 3 aborted, 130 Ctrl-C. "
+                    "SIGUSR1 toggles pause/resume at the next step boundary.")
+    p.add_argument("--subject", metavar="FILE|ID", help="subject TOML file or shipped subject id")
+    p.add_argument("--protocol", metavar="FILE|NAME", help="protocol TOML file or shipped name "
+                   "(standard, quick)")
+    p.add_argument("--rig", default="sim", metavar="sim|RIG.toml",
+                   help="'sim' (default: the simulated rig) or a rig configuration file (real hardware)")
+    p.add_argument("--sim-subject", metavar="FILE|ID",
+                   help="the simulated rig's 'true' subject (default: the predicted one)")
+    p.add_argument("--speed", type=float, metavar="N",
+                   help="simulated rig only: run rig time N times faster than real time (default 1)")
+    p.add_argument("--out", type=Path, default=Path("recordings"), metavar="DIR",
+                   help="folder of the recording (default: recordings/ of the current folder)")
+    p.add_argument("--yes", action="store_true",
+                   help="continue after rests without asking the operator")
+    p.add_argument("--no-view", action="store_true", help="do not start a live viewer")
+    p.add_argument("--resume", type=Path, metavar="REC.h5",
+                   help="continue an aborted recording from its next step, into a new file")
+    p.add_argument("--sim-fault", action="append", default=[], metavar="SPEC",
+                   help="simulated rig only: inject a fault, NAME@T (rig time s); repeatable")
+    p.add_argument("--variant", type=int, default=3, metavar="N",
+                   help="model variant used for the prediction (1-3, default 3)")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="simulated rig's noise seed")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from protocols.session import SweepOptions, run_sweep
+    opt = SweepOptions(subject=args.subject, protocol=args.protocol, rig=args.rig,
+                       sim_subject=args.sim_subject, speed=args.speed, out_dir=args.out,
+                       yes=args.yes, no_view=args.no_view, resume=args.resume,
+                       sim_faults=list(args.sim_fault), variant=args.variant, seed=args.seed)
+    return run_sweep(opt)
