@@ -103,7 +103,10 @@ def sine_fit(x, fs: float, f: float, *, harmonics: int = HARMONICS, first_sample
         cols += [np.cos(k * phase), np.sin(k * phase)]
     cols.append(np.ones_like(phase))
     M = np.column_stack(cols)
-    coef, *_ = np.linalg.lstsq(M, y, rcond=None)
+    # normal equations: the columns are near-orthogonal over >= 1 cycle, so the Gram matrix is
+    # well conditioned, and this is ~10x faster than an SVD-based lstsq for tall M
+    G_inv = np.linalg.inv(M.T @ M)
+    coef = G_inv @ (M.T @ y)
     r = y - M @ coef
     N = y.size
     sigma = math.sqrt(float(r @ r) / (N - p))
@@ -111,7 +114,7 @@ def sine_fit(x, fs: float, f: float, *, harmonics: int = HARMONICS, first_sample
     X = complex(a, -b)
     A = abs(X)
     # covariance of (a, b): sigma² (MᵀM)⁻¹, top-left block
-    cov = sigma ** 2 * np.linalg.inv(M.T @ M)[:2, :2]
+    cov = sigma ** 2 * G_inv[:2, :2]
     if A > 0:
         g_amp = np.array([a, b]) / A                   # d|X|/d(a, b)
         g_ph = np.array([b, -a]) / A ** 2              # d atan2(-b, a)/d(a, b)
