@@ -1,0 +1,88 @@
+"""SimRigProcess: ``python -m wbvcli sim-rig ARGS`` in its own process group, for tests and the
+benchmark. Reads the one JSON announcement line; on exit terminates the whole group (SIGTERM,
+then SIGKILL after ``kill_timeout_s``) so no rig outlives its user.
+"""
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+
+
+class SimRigProcessError(RuntimeError):
+    """The rig process did not start (its stderr is in the message)."""
+
+
+class SimRigProcess:
+    """Context manager; ``announcement`` is the dict the rig printed, ``proc`` the Popen."""
+
+    def __init__(self, args=(), start_timeout_s: float = 30.0, kill_timeout_s: float = 5.0,
+                 python: str = sys.executable):
+        self.args = [str(a) for a in args]
+        self.start_timeout_s = start_timeout_s
+        self.kill_timeout_s = kill_timeout_s
+        self.python = python
+        self.proc: subprocess.Popen | None = None
+        self.announcement: dict | None = None
+        self.returncode: int | None = None
+
+    def __enter__(self) -> "SimRigProcess":
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def start(self) -> dict:
+        self.proc = subprocess.Popen([self.python, "-m", "wbvcli", "sim-rig", *self.args],
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     stdin=subprocess.DEVNULL, start_new_session=True)
+        deadline = time.monotonic() + self.start_timeout_s
+        line = b""
+        while not line.endswith(b"\n"):
+            left = deadline - time.monotonic()
+            r, _, _ = select.select([self.proc.stdout], [], [], max(left, 0))
+            if not r:
+                self.stop()
+                raise SimRigProcessError(f"sim-rig gave no announcement within {self.start_timeout_s} s")
+            chunk = os.read(self.proc.stdout.fileno(), 65536)
+            if not chunk:
+                self.stop()
+                err = self.proc.stderr.read().decode(errors="replace") if self.proc.stderr else ""
+                raise SimRigProcessError(f"sim-rig exited ({self.returncode}): {err.strip()}")
+            line += chunk
+        self.announcement = json.loads(line.decode())
+        return self.announcement
+
+    def stop(self) -> int | None:
+        """SIGTERM the process group, wait, SIGKILL if needed; returns the exit status."""
+        p = self.proc
+        if p is None:
+            return self.returncode
+        if p.poll() is None:
+            try:
+                os.killpg(p.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+            try:
+                p.wait(self.kill_timeout_s)
+            except subprocess.TimeoutExpired:
+                try:
+                    os.killpg(p.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                p.wait()
+        self.returncode = p.returncode
+        for f in (p.stdout, p.stderr):
+            if f is not None:
+                f.close()
+        self.proc = None
+        return self.returncode

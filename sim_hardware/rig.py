@@ -1,0 +1,337 @@
+"""SimRig: the simulated rig as a device behind real transports (a pty for the exciter
+controller, a socketcand server on 127.0.0.1 for the CAN bus), with its physics in rig time.
+
+Rig time is the sample clock: it advances in blocks of ``BLOCK`` samples, paced against the
+wall clock at ``speed`` × real time (when the machine cannot keep up, rig time runs slower;
+it never skips). Per block: controller (watchdog, ramp, phase) → amplifier nonlinearity →
+linear plant (one discrete system, :mod:`sim_hardware.plant`) → over-travel check; per batch of
+blocks: sensors → frames → bus.
+"""
+from __future__ import annotations
+
+import math
+import pathlib
+import threading
+import time
+
+import numpy as np
+
+import model
+from daq import exciter_protocol as P
+from daq import frames as F
+from sim_hardware.controller import ExciterController
+from sim_hardware.faults import FAULTS, FaultSpec, make_fault, parse_fault
+from sim_hardware.nodes import Node, decode_node_cmd
+from sim_hardware.params import RigParams
+from sim_hardware.plant import OUT_DISP, OUT_FEET, OUT_HEAD, BlockStepper, build_continuous
+from sim_hardware.sensors import SensorChain
+from sim_hardware.serial_device import PtySerialDevice
+from sim_hardware.socketcand import RECORD_BYTES, SocketcandServer, format_frames
+
+DEFAULT_SUBJECT = "us-50th-male"
+NODE_IDS = {"feet": 1, "head": 2}
+NODE_MESSAGES = {"feet": "FEET_ACCEL", "head": "HEAD_ACCEL"}
+BLOCK = 15                  # samples per physics block (15 ms at 1 kHz)
+MAX_BATCH_BLOCKS = 40       # blocks computed per wake-up at most
+
+
+class SimRigError(ValueError):
+    """A bad SimRig argument (user input: one line)."""
+
+    user_error = True
+
+
+def _load_subject(subject) -> "model.Subject":
+    if subject is None:
+        return model.load_subject(model.resolve_subject(DEFAULT_SUBJECT))
+    if isinstance(subject, model.Subject):
+        return subject
+    return model.load_subject(model.resolve_subject(subject))
+
+
+class SimRig:
+    """The simulated rig. Times in rig seconds; see docs/sim-rig.md."""
+
+    def __init__(self, subject=None, speed: float = 1.0, seed: int = 0, faults=(),
+                 sample_rate_hz: int = 1000, variant: int = 3, snr_db: float = 40.0,
+                 params: RigParams | None = None):
+        if not (isinstance(speed, (int, float)) and math.isfinite(speed) and 0 < speed <= 1000):
+            raise SimRigError(f"speed: must be > 0 and <= 1000 (got {speed!r})")
+        if isinstance(sample_rate_hz, bool) or not isinstance(sample_rate_hz, int) \
+                or not 100 <= sample_rate_hz <= 10000:
+            raise SimRigError(f"sample_rate_hz: must be an integer 100..10000 (got {sample_rate_hz!r})")
+        if not (isinstance(snr_db, (int, float)) and math.isfinite(snr_db)):
+            raise SimRigError(f"snr_db: must be a finite number (got {snr_db!r})")
+        if isinstance(variant, bool) or variant not in model.VARIANTS:
+            raise SimRigError(f"variant: must be one of {model.VARIANTS} (got {variant!r})")
+        self.params = params or RigParams()
+        self.speed = float(speed)
+        self.seed = int(seed)
+        self.fs = sample_rate_hz
+        self.variant = variant
+        self.snr_db = float(snr_db)
+        self.subject = _load_subject(subject)
+        self.body = model.build_model(self.subject, variant)
+        self.plant = build_continuous(self.params, self.body.state_space(("H", "force")), self.fs)
+        self.stepper = BlockStepper(self.plant, self.fs, BLOCK)
+        self._schedule = sorted((f if isinstance(f, FaultSpec) else parse_fault(str(f))
+                                 for f in faults), key=lambda f: f.at_s)
+        ss = np.random.SeedSequence(self.seed)
+        r_sensor, r_loss, r_serial, r_misc = (np.random.default_rng(s) for s in ss.spawn(4))
+        self._rng_loss, self._rng_serial = r_loss, r_serial
+        p = self.params
+        noise = p.noise_reference_m_s2_peak / math.sqrt(2) * 10 ** (-self.snr_db / 20)
+        self.noise_m_s2_rms = noise
+        bias = r_misc.uniform(-p.bias_max_m_s2, p.bias_max_m_s2, 2)
+        sway_amp = p.sway_m_s2_rms / math.sqrt(len(p.sway_freqs_hz) / 2)
+        sway = tuple((sway_amp, f, float(r_misc.uniform(0, 2 * math.pi))) for f in p.sway_freqs_hz)
+        self.sensors = {
+            "feet": SensorChain(r_sensor, p.sensor_lsb_m_s2, p.sensor_range_m_s2, noise, float(bias[0])),
+            "head": SensorChain(r_sensor, p.sensor_lsb_m_s2, p.sensor_range_m_s2, noise, float(bias[1]), sway),
+        }
+        self.identity = f"wbvlab,SIM-EXCITER-4L,SIM{self.seed:05d},1.0"
+        self.controller = ExciterController(self.identity, p.amp_saturation_v, self.fs)
+        self.db = F.load_dbc()
+        self.nodes = {n: Node(self.db, n, NODE_IDS[n], NODE_MESSAGES[n], self.fs) for n in NODE_IDS}
+        self.active: dict[str, dict] = {}
+        self.sample = 0
+        self.lag_s = 0.0
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._serial: PtySerialDevice | None = None
+        self._can: SocketcandServer | None = None
+        self.announcement: dict | None = None
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    def start(self) -> dict:
+        """Open the pty and the socketcand server, start rig time; returns the announcement."""
+        if self.announcement is not None:
+            return self.announcement
+        self._serial = PtySerialDevice(self._serial_line, self._serial_silent, self._serial_garble,
+                                       self._garbage)
+        self._can = SocketcandServer(self._can_frame)
+        self._serial.start()
+        self._can.start()
+        self._thread = threading.Thread(target=self._run, name="sim-rig-clock", daemon=True)
+        self._thread.start()
+        p = self.params
+        self.announcement = {
+            "serial_port": self._serial.path,
+            "can": self._can.bus_kwargs(),
+            "dbc": str(F.DEFAULT_DBC),
+            "nodes": {n: {"message": NODE_MESSAGES[n], "sample_rate_hz": self.fs,
+                          "node_id": NODE_IDS[n], "status_message": F.status_message_for(NODE_MESSAGES[n])}
+                      for n in NODE_IDS},
+            "limits": {"max_drive_v_peak": p.max_drive_v_peak,
+                       "max_displacement_m_peak": p.max_displacement_m_peak},
+            "identity": self.identity,
+            "speed": self.speed,
+            "subject_id": self.subject.id,
+        }
+        return self.announcement
+
+    def stop(self) -> None:
+        """Stop rig time and close the transports (idempotent)."""
+        self._stop.set()
+        if self._thread is not None and self._thread.is_alive():
+            self._thread.join(5.0)
+        if self._can is not None:
+            self._can.stop()
+            self._can = None
+        if self._serial is not None:
+            self._serial.stop()
+            self._serial = None
+
+    def __enter__(self) -> "SimRig":
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    @property
+    def rig_time_s(self) -> float:
+        return self.sample / self.fs
+
+    # -- test API -------------------------------------------------------------------------------
+    def inject(self, name: str, **params) -> None:
+        """Make fault ``name`` (see FAULTS) active now, with keyword parameters."""
+        spec = make_fault(name, **params)
+        with self._lock:
+            self._activate(spec)
+
+    def clear(self, name: str) -> None:
+        """End fault ``name`` (E-stop: the button is released; latched trips stay until *CLS)."""
+        if name not in FAULTS:
+            raise SimRigError(f"fault: unknown fault {name!r} (known: {', '.join(FAULTS)})")
+        with self._lock:
+            params = self.active.pop(name, None)
+            if params is None:
+                return
+            if name == "estop":
+                self.controller.release_estop()
+            elif name in ("stuck", "clipping", "sensor_fault"):
+                s = self.sensors[params["node"]]
+                if name == "stuck":
+                    s.stuck_raw = None
+                elif name == "clipping":
+                    s.clip_range = None
+                else:
+                    s.fault = False
+            elif name == "node_stop":
+                self.nodes[params["node"]].stopped_fault = False
+
+    def truth(self) -> dict:
+        """What the rig really is: subject, damping, and callables for its true responses."""
+        body, plant, gain, fs = self.body, self.plant, self.params.amp_gain_A_per_V, self.fs
+        return {
+            "subject_id": self.subject.id,
+            "subject_mass_kg": self.subject.mass_kg,
+            "variant": self.variant,
+            "damping_ratio": dict(self.subject.damping_ratio),
+            "transmissibility": lambda f, to="H": body.transmissibility(f, to=to),
+            "apparent_mass_kg": body.apparent_mass_kg,
+            # linear-range rig response per volt of drive: (3, n) feet m/s², head m/s², disp m;
+            # includes the nodes' anti-alias filter (identical on both nodes) and the drive's
+            # first-order hold between samples (fundamental gain sinc²(f/fs))
+            "response_per_volt": lambda f: (plant.frequency_response(f) * gain
+                                            * np.sinc(np.atleast_1d(f) / fs) ** 2),
+            "params": self.params.to_dict(),
+            "noise_m_s2_rms": self.noise_m_s2_rms,
+            "bias_m_s2": {n: s.bias for n, s in self.sensors.items()},
+            "rig_time_s": self.rig_time_s,
+            "lag_s": self.lag_s,
+            "active_faults": {k: dict(v) for k, v in self.active.items()},
+            "frames_sent": {n: nd.frames_sent for n, nd in self.nodes.items()},
+            "can_dropped_bytes": self._can.dropped_bytes if self._can else 0,
+        }
+
+    # -- faults ---------------------------------------------------------------------------------
+    def _activate(self, spec: FaultSpec) -> None:
+        name, prm = spec.name, spec.params
+        self.active[name] = dict(prm)
+        if name == "estop":
+            self.controller.trip("estop")
+        elif name == "overtravel":
+            self.controller.trip("overtravel")
+        elif name == "stuck":
+            self.sensors[prm["node"]].freeze()
+        elif name == "clipping":
+            self.sensors[prm["node"]].clip_range = prm["range_m_s2"]
+        elif name == "sensor_fault":
+            self.sensors[prm["node"]].fault = True
+        elif name == "node_stop":
+            self.nodes[prm["node"]].stopped_fault = True
+
+    # -- serial side ----------------------------------------------------------------------------
+    def _serial_line(self, line: str) -> str:
+        with self._lock:
+            return self.controller.handle_line(line, self.rig_time_s)
+
+    def _serial_silent(self) -> bool:
+        return "serial_silence" in self.active
+
+    def _serial_garble(self) -> bool:
+        g = self.active.get("garbled")
+        return g is not None and self._rng_serial.random() < g["rate"]
+
+    def _garbage(self, reply: str) -> bytes:
+        n = int(self._rng_serial.integers(4, 24))
+        return bytes(self._rng_serial.integers(0x80, 0xFF, n, dtype=np.uint8))
+
+    # -- CAN side -------------------------------------------------------------------------------
+    def _can_frame(self, can_id: int, data: bytes) -> None:
+        if can_id != self.db.get_message_by_name(F.NODE_CMD).frame_id:
+            return
+        cmd = decode_node_cmd(self.db, data)
+        if cmd is None:
+            return
+        node_sel, command, rate = cmd
+        replies = []
+        with self._lock:
+            for nd in self.nodes.values():
+                if node_sel in (nd.node_id, F.NODE_ALL) and not nd.stopped_fault:
+                    nd.command(command, rate)       # START counts from the next block
+                    replies.append(nd.status_payload(self.sensors[nd.name].fault))
+            t = self.rig_time_s
+        if self._can is not None:
+            for fid, payload in replies:
+                self._can.broadcast(format_frames(fid, np.array([t]), payload, len(payload)))
+
+    # -- rig time -------------------------------------------------------------------------------
+    def _run(self) -> None:
+        rate = self.speed * self.fs                     # rig samples per wall second
+        wall0, s0 = time.monotonic(), self.sample
+        while not self._stop.is_set():
+            due = s0 + int((time.monotonic() - wall0) * rate)
+            nblocks = (due - self.sample) // BLOCK
+            if nblocks <= 0:
+                wait = (self.sample + BLOCK - due) / rate
+                self._stop.wait(min(max(wait, 0.0005), 0.01))
+                continue
+            if nblocks > MAX_BATCH_BLOCKS:
+                nblocks = MAX_BATCH_BLOCKS
+                behind_s = (due - self.sample) / rate
+                if behind_s > 0.5:                      # cannot keep up: rig time runs slower
+                    self.lag_s += behind_s
+                    wall0, s0 = time.monotonic(), self.sample
+            self._advance(nblocks)
+
+    def _advance(self, nblocks: int) -> None:
+        ctrl, p = self.controller, self.params
+        first = self.sample
+        with self._lock:
+            t0 = first / self.fs
+            while self._schedule and self._schedule[0].at_s <= t0:
+                self._activate(self._schedule.pop(0))
+            for nd in self.nodes.values():
+                nd.begin_block(first)
+            idle_status = []
+            for nd in self.nodes.values():
+                if not (nd.streaming or nd.pending_start) and not nd.stopped_fault \
+                        and t0 - nd.last_status_s >= p.status_idle_period_s:
+                    nd.last_status_s = t0
+                    idle_status.append(nd.status_payload(self.sensors[nd.name].fault))
+        outs = []
+        gain, vs = p.amp_gain_A_per_V, p.amp_saturation_v
+        for b in range(nblocks):
+            with self._lock:
+                ctrl.check_watchdog((first + b * BLOCK) / self.fs)
+                v = ctrl.drive(BLOCK)
+            g = v + p.amp_h2 * v * v / vs - p.amp_h3 * v ** 3 / (vs * vs)
+            y = self.stepper.step(gain * np.clip(g, -vs, vs))
+            if np.max(np.abs(y[:, OUT_DISP])) > p.max_displacement_m_peak or "overtravel" in self.active:
+                with self._lock:
+                    ctrl.trip("overtravel")
+            outs.append(y)
+        y = np.concatenate(outs)
+        n = y.shape[0]
+        t = (first + np.arange(n)) / self.fs
+        recs, stamps = [], []
+        with self._lock:
+            loss = self.active.get("can_loss")
+            for name, col in (("feet", OUT_FEET), ("head", OUT_HEAD)):
+                raw, clip, fault = self.sensors[name].sample(y[:, col], t)
+                nd = self.nodes[name]
+                if not nd.streaming or nd.pending_start or nd.stopped_fault:
+                    continue
+                _, sidx, payload = nd.pack(raw, clip, fault)
+                ts = (nd.start_sample + sidx) / self.fs
+                rec = np.frombuffer(format_frames(nd.layout.frame_id, ts, payload), dtype=np.uint8)
+                rec = rec.reshape(-1, RECORD_BYTES)
+                if loss is not None and loss["node"] in ("all", name):
+                    keep = self._rng_loss.random(rec.shape[0]) >= loss["rate"]
+                    rec, ts = rec[keep], ts[keep]
+                recs.append(rec)
+                stamps.append(ts)
+            self.sample = first + n
+        bus = self._can
+        if bus is None:
+            return
+        for fid, payload in idle_status:
+            bus.broadcast(format_frames(fid, np.array([t0]), payload, len(payload)))
+        if recs:
+            allrec = np.concatenate(recs)
+            order = np.argsort(np.concatenate(stamps), kind="stable")
+            bus.broadcast(allrec[order].tobytes())

@@ -1,0 +1,234 @@
+"""The device side of a socketcand daemon on 127.0.0.1, so any process reaches the simulated CAN
+bus with python-can's shipped ``socketcand`` interface (``can.Bus(interface="socketcand",
+channel="can0", host="127.0.0.1", port=N)``).
+
+Protocol (as socketcand speaks it and python-can's client expects it): on connect the server
+sends ``< hi >``; the client sends ``< open can0 >`` → ``< ok >``, ``< rawmode >`` → ``< ok >``;
+then the server sends every bus frame as ``< frame ID SECONDS.MICROS DATAHEX >`` and the client
+transmits with ``< send ID DLC B0 B1 ... >`` (hex). Frames carry the rig time of their first
+sample as timestamp.
+
+Each frame record is left-padded with spaces to 64 bytes: python-can's client reads 1024 bytes at
+a time and logs a WARNING for every record split across two reads; with 64-byte records a read
+of whole records never splits one (its parser skips the spaces). Output to a client that does
+not keep up is queued up to ``max_pending_bytes`` and beyond that dropped (counted), as a CAN
+controller's full receive FIFO drops frames.
+"""
+from __future__ import annotations
+
+import select
+import socket
+import threading
+import time
+from typing import Callable
+
+import numpy as np
+
+RECORD_BYTES = 64
+GRACE_AFTER_RAWMODE_S = 0.2   # python-can's handshake reads "< ok >" with one recv(256)
+
+
+def format_frames(can_id: int, timestamps_s: np.ndarray, payloads: bytes, dlc: int = 8) -> bytes:
+    """socketcand ``< frame >`` records (64 bytes each) for consecutive ``dlc``-byte payloads."""
+    hexdata = payloads.hex().upper()
+    w = 2 * dlc
+    us = np.rint(np.asarray(timestamps_s) * 1e6).astype(np.int64)
+    out = []
+    for j, t in enumerate(us.tolist()):
+        rec = f"< frame {can_id:03X} {t // 1000000}.{t % 1000000:06d} {hexdata[w * j:w * j + w]} >"
+        out.append(rec.rjust(RECORD_BYTES))
+    return "".join(out).encode("ascii")
+
+
+class _Client:
+    def __init__(self, sock: socket.socket):
+        self.sock = sock
+        self.inbuf = ""
+        self.out = bytearray()
+        self.raw = False
+        self.opened = False
+        self.ready_at = 0.0
+        self.dropped_bytes = 0
+
+
+class SocketcandServer:
+    """A one-bus socketcand server. ``on_frame(can_id, data)`` receives frames clients send."""
+
+    def __init__(self, on_frame: Callable[[int, bytes], None], channel: str = "can0",
+                 max_pending_bytes: int = 1 << 20):
+        self.channel = channel
+        self.on_frame = on_frame
+        self.max_pending = max_pending_bytes
+        self._listen = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._listen.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._listen.bind(("127.0.0.1", 0))
+        self._listen.listen(8)
+        self._listen.setblocking(False)
+        self.port = self._listen.getsockname()[1]
+        self._clients: list[_Client] = []
+        self._lock = threading.Lock()
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._running = False
+        self._thread = threading.Thread(target=self._run, name="sim-socketcand", daemon=True)
+        self.dropped_bytes = 0
+
+    def bus_kwargs(self) -> dict:
+        return {"interface": "socketcand", "channel": self.channel, "host": "127.0.0.1",
+                "port": self.port}
+
+    def start(self) -> None:
+        self._running = True
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._running = False
+        try:
+            self._wake_w.send(b"x")
+        except OSError:
+            pass
+        if self._thread.is_alive():
+            self._thread.join(2.0)
+        with self._lock:
+            for c in self._clients:
+                c.sock.close()
+            self._clients.clear()
+        self._listen.close()
+        self._wake_r.close()
+        self._wake_w.close()
+
+    # -- output -------------------------------------------------------------------------------
+    def broadcast(self, records: bytes) -> None:
+        """Queue bus frames (formatted records) to every client in raw mode and try to send."""
+        if not records:
+            return
+        now = time.monotonic()
+        with self._lock:
+            for c in self._clients:
+                if not c.raw:
+                    continue
+                if len(c.out) + len(records) > self.max_pending:
+                    c.dropped_bytes += len(records)
+                    self.dropped_bytes += len(records)
+                    continue
+                c.out += records
+                if now >= c.ready_at:
+                    self._flush(c)
+
+    def _flush(self, c: _Client) -> None:
+        try:
+            n = c.sock.send(c.out)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            c.out.clear()
+            return
+        del c.out[:n]
+
+    # -- the thread ---------------------------------------------------------------------------
+    def _run(self) -> None:
+        while self._running:
+            with self._lock:
+                socks = [c.sock for c in self._clients]
+                wsocks = [c.sock for c in self._clients if c.out and time.monotonic() >= c.ready_at]
+            try:
+                r, w, _ = select.select([self._listen, self._wake_r] + socks, wsocks, [], 0.05)
+            except (OSError, ValueError):
+                if not self._running:
+                    return
+                continue
+            if self._wake_r in r:
+                try:
+                    self._wake_r.recv(64)
+                except OSError:
+                    pass
+            if self._listen in r:
+                self._accept()
+            with self._lock:
+                by_sock = {c.sock: c for c in self._clients}
+                for s in w:
+                    c = by_sock.get(s)
+                    if c is not None:
+                        self._flush(c)
+                for c in list(self._clients):
+                    if c.out and c.raw and time.monotonic() >= c.ready_at and c.sock not in w:
+                        self._flush(c)
+            for s in r:
+                c = by_sock.get(s)
+                if c is not None:
+                    self._read(c)
+
+    def _accept(self) -> None:
+        try:
+            sock, _ = self._listen.accept()
+        except (BlockingIOError, OSError):
+            return
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.sendall(b"< hi >")
+        sock.setblocking(False)
+        with self._lock:
+            self._clients.append(_Client(sock))
+
+    def _drop(self, c: _Client) -> None:
+        with self._lock:
+            if c in self._clients:
+                self._clients.remove(c)
+        c.sock.close()
+
+    def _read(self, c: _Client) -> None:
+        try:
+            data = c.sock.recv(4096)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            data = b""
+        if not data:
+            self._drop(c)
+            return
+        c.inbuf += data.decode("ascii", errors="replace")
+        while True:
+            start = c.inbuf.find("<")
+            end = c.inbuf.find(">", start + 1)
+            if start < 0 or end < 0:
+                if start < 0:
+                    c.inbuf = ""
+                break
+            msg = c.inbuf[start + 1:end].split()
+            c.inbuf = c.inbuf[end + 1:]
+            self._handle(c, msg)
+
+    def _reply(self, c: _Client, text: str) -> None:
+        with self._lock:
+            try:
+                c.sock.send(text.encode("ascii"))
+            except OSError:
+                pass
+
+    def _handle(self, c: _Client, words: list[str]) -> None:
+        if not words:
+            return
+        cmd = words[0]
+        if cmd == "open":
+            if len(words) == 2 and words[1] == self.channel:
+                c.opened = True
+                self._reply(c, "< ok >")
+            else:
+                self._reply(c, "< error could not open bus >")
+        elif cmd == "rawmode" and c.opened:
+            self._reply(c, "< ok >")
+            with self._lock:
+                c.ready_at = time.monotonic() + GRACE_AFTER_RAWMODE_S
+                c.raw = True
+        elif cmd == "echo":
+            self._reply(c, "< echo >")
+        elif cmd == "send" and c.raw and len(words) >= 3:
+            try:
+                can_id = int(words[1], 16)
+                dlc = int(words[2], 16)
+                data = bytes(int(b, 16) for b in words[3:3 + dlc])
+            except ValueError:
+                self._reply(c, "< error bad frame >")
+                return
+            if len(data) == dlc:
+                self.on_frame(can_id, data)
+        else:
+            self._reply(c, "< error unknown command >")

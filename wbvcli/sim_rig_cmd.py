@@ -1,0 +1,54 @@
+"""``wbv sim-rig``: run the simulated rig until SIGTERM/SIGINT; prints one JSON line first."""
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+
+from wbvcli.errors import UserInputError
+
+
+def add_parser(sub):
+    p = sub.add_parser("sim-rig", help="run the simulated rig (pty serial + socketcand CAN)",
+                       description="Run the simulated rig. Prints one JSON line (serial_port, can, "
+                       "dbc, nodes, limits, identity) and runs until terminated.")
+    p.add_argument("--subject", default=None, help="subject file or shipped id (default us-50th-male)")
+    p.add_argument("--speed", type=float, default=1.0, help="rig time per wall time (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (noise, bias, sway, faults)")
+    p.add_argument("--fault", action="append", default=[], metavar="NAME[@T][:K=V,...]",
+                   help="a fault to inject (at rig time T s); repeatable")
+    p.add_argument("--sample-rate", type=int, default=1000, dest="sample_rate_hz",
+                   help="node sample rate in Hz (default 1000)")
+    p.add_argument("--variant", type=int, default=3, help="body model variant (default 3)")
+    p.add_argument("--snr-db", type=float, default=40.0, dest="snr_db",
+                   help="sensor SNR in dB relative to a 0.3 g feet sine (default 40)")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args) -> int:
+    from sim_hardware import SimRig, parse_fault
+
+    faults = [parse_fault(f) for f in args.fault]
+    if not (args.speed > 0):
+        raise UserInputError(f"--speed: must be > 0 (got {args.speed})")
+    done = threading.Event()
+
+    def on_signal(signum, frame):
+        done.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    rig = SimRig(subject=args.subject, speed=args.speed, seed=args.seed, faults=faults,
+                 sample_rate_hz=args.sample_rate_hz, variant=args.variant, snr_db=args.snr_db)
+    try:
+        ann = rig.start()
+        sys.stdout.write(json.dumps(ann) + "\n")
+        sys.stdout.flush()
+        while not done.wait(0.5):
+            pass
+    finally:
+        rig.stop()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return 0
