@@ -4,10 +4,11 @@ Wk (vertical, standing/seated; ISO 2631-1:1997 Annex A, ISO 8041) is the product
 band-limiting (2nd-order high-pass f1 = 0.4 Hz and low-pass f2 = 100 Hz, Q1 = Q2 = 1/√2), an
 acceleration-velocity transition (f3 = f4 = 12.5 Hz, Q4 = 0.63) and an upward step
 (f5 = 2.37 Hz, Q5 = 0.91, f6 = 3.35 Hz, Q6 = 0.91), gain K = 1.
-:func:`wk_gain` is its analytic magnitude; :func:`wk_sos` realises it digitally as second-order
-sections, each analog section mapped by the bilinear transform prewarped at that section's own
-characteristic frequency (the unwarped bilinear transform is several percent off near 80 Hz at
-1 kHz sampling).
+:func:`wk_gain` is its analytic magnitude; :func:`wk_sos` realises it digitally as four
+second-order sections, each analog section mapped by the bilinear transform prewarped at its own
+frequency: f1, √(f5 f6), and for the low-pass 1.3 f2 and the transition 2 f4, chosen so that the
+sections' warping errors cancel over 0.5-80 Hz (max |error| 0.11 % at 1 kHz sampling, 0.8 % at
+500 Hz; prewarping at f2 and f4 gives 1.4 %, no prewarping several percent near 80 Hz).
 
 Exposure (EU directive 2002/44/EC): A(8) = a_w √(T / 8 h) with a_w the Wk-weighted rms over the
 exposure time T; several exposures of a day combine as the energy sum √(Σ A(8)_i²). The
@@ -35,9 +36,9 @@ def _sections() -> list[tuple[np.ndarray, np.ndarray, float]]:
     """Analog sections (b, a) in s (rad/s), each with its prewarping frequency (Hz)."""
     w = {k: 2 * math.pi * v for k, v in dict(f1=F1, f2=F2, f3=F3, f4=F4, f5=F5, f6=F6).items()}
     hp = (np.array([1.0, 0.0, 0.0]), np.array([1.0, w["f1"] / Q1, w["f1"] ** 2]), F1)
-    lp = (np.array([0.0, 0.0, w["f2"] ** 2]), np.array([1.0, w["f2"] / Q2, w["f2"] ** 2]), F2)
+    lp = (np.array([0.0, 0.0, w["f2"] ** 2]), np.array([1.0, w["f2"] / Q2, w["f2"] ** 2]), 1.3 * F2)
     # transition: (1 + s/w3) / (1 + s/(Q4 w4) + s²/w4²)
-    tr = (np.array([0.0, 1.0 / w["f3"], 1.0]), np.array([1.0 / w["f4"] ** 2, 1.0 / (Q4 * w["f4"]), 1.0]), F4)
+    tr = (np.array([0.0, 1.0 / w["f3"], 1.0]), np.array([1.0 / w["f4"] ** 2, 1.0 / (Q4 * w["f4"]), 1.0]), 2.0 * F4)
     # upward step: (1 + s/(Q5 w5) + s²/w5²)/(1 + s/(Q6 w6) + s²/w6²) (w5/w6)², i.e. the ratio
     # of the monic polynomials (gain (f5/f6)² = 0.5 at dc, 1 at high frequency)
     st = (np.array([1.0, w["f5"] / Q5, w["f5"] ** 2]) * K,
@@ -59,8 +60,8 @@ def wk_gain(freq_hz) -> np.ndarray | float:
 def wk_sos(fs: float) -> np.ndarray:
     """Wk as digital second-order sections (scipy ``sos`` layout, shape (4, 6)) at fs (Hz).
 
-    Sections whose prewarp frequency is at or above 0.45 fs (the 100 Hz low-pass at low sample
-    rates) are prewarped at 0.45 fs instead. Agreement with :func:`wk_gain` is tested to 80 Hz.
+    A prewarp frequency at or above 0.45 fs (the low-pass at low sample rates) is lowered to
+    0.45 fs. Agreement with :func:`wk_gain` is tested to 80 Hz (see the module doc).
     """
     if not (fs > 0 and math.isfinite(fs)):
         raise ValueError(f"fs must be positive and finite (got {fs})")
