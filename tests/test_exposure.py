@@ -129,7 +129,7 @@ def test_check_exposure_ok_warning_refuse():
     assert c.status == "refuse" and not c.ok
     assert "1.15" in c.reason and "limit value" in c.reason and "\n" not in c.reason
     # VDV beyond its limit while A(8) is fine
-    c = check_exposure(_pe(0.2, 18.0), [(0.2, 15.0)], EU)
+    c = check_exposure(_pe(0.2, 19.0), [(0.2, 17.0)], EU)                      # 21.5
     assert c.status == "refuse" and "VDV" in c.reason and "21" in c.reason
     # just below the limit is not refused
     assert check_exposure(_pe(1.149, 5.0), [], EU).status == "warning"
