@@ -120,7 +120,7 @@ def make_plan(protocol: Protocol, model: Any = None, *,
         settle_s = rules[rule]
 
         min_s = _whole_cycles_s(max(m.cycles / f, m.seconds), f)
-        max_s = max(min_s, m.max_seconds)
+        max_s = max(min_s, m.max_seconds) if m.target_uncertainty is not None else min_s
         measure_s = min_s
         if m.target_uncertainty is not None:
             need = dwell_for_uncertainty_s(m.target_uncertainty, m.expected_snr_db, f, sample_rate_hz)
