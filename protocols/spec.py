@@ -372,14 +372,22 @@ def load_protocol(name_or_path: str | pathlib.Path) -> Protocol:
 def check_against_rig(protocol: Protocol, limits: Any) -> None:
     """Refuse a protocol whose steps a rig cannot do; raises :class:`ProtocolFileError`.
 
-    ``limits`` is any object (or mapping) with ``max_displacement_m_peak`` (platform stroke, m
-    peak) and optionally ``max_drive_v_peak`` (V peak), ``min_frequency_hz``/``max_frequency_hz``
-    and ``max_acceleration_m_s2_peak``, e.g. a ``daq.RigConfig``. A step's peak displacement is
-    a/(2πf)² at the highest level the engine holds, a·(1 + level_tolerance).
+    ``limits``: a ``daq.config.Limits`` (or a ``RigConfig``, whose ``.limits`` is used), or any
+    object or mapping with those names: ``max_displacement_m_peak`` (platform, m peak),
+    ``max_drive_v_peak`` (V peak), ``min_frequency_hz``/``max_frequency_hz``,
+    ``max_feet_m_s2_peak`` (alias ``max_acceleration_m_s2_peak``); absent ones are not checked.
+    A step's peak displacement is a/(2πf)² at the highest level the engine holds,
+    a·(1 + level_tolerance).
     """
-    def get(name):
-        v = limits.get(name) if isinstance(limits, dict) else getattr(limits, name, None)
-        return None if v is None else float(v)
+    if not isinstance(limits, dict) and hasattr(limits, "limits"):
+        limits = limits.limits
+
+    def get(*names):
+        for name in names:
+            v = limits.get(name) if isinstance(limits, dict) else getattr(limits, name, None)
+            if v is not None:
+                return float(v)
+        return None
 
     file = str(protocol.source_path or protocol.name)
     max_drive = get("max_drive_v_peak")
@@ -387,10 +395,10 @@ def check_against_rig(protocol: Protocol, limits: Any) -> None:
         raise ProtocolFileError(file, "max_drive_v_peak", f"{protocol.max_drive_v_peak:g} V peak is "
                                 f"beyond the rig's max_drive_v_peak {max_drive:g} V")
     a = protocol.level_m_s2_peak * (1.0 + protocol.level_tolerance)
-    a_max = get("max_acceleration_m_s2_peak")
+    a_max = get("max_feet_m_s2_peak", "max_acceleration_m_s2_peak")
     if a_max is not None and a > a_max:
         raise ProtocolFileError(file, "level", f"{a:.4g} m/s² peak (incl. tolerance) is beyond the "
-                                f"rig's max_acceleration_m_s2_peak {a_max:g}")
+                                f"rig's max_feet_m_s2_peak {a_max:g}")
     x_max, f_lo, f_hi = get("max_displacement_m_peak"), get("min_frequency_hz"), get("max_frequency_hz")
     for f in protocol.frequencies_hz:
         if (f_lo is not None and f < f_lo) or (f_hi is not None and f > f_hi):

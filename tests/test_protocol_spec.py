@@ -273,8 +273,22 @@ def test_check_against_rig_drive_range_and_acceleration():
         check_against_rig(q, {"max_frequency_hz": 25.0})
     with pytest.raises(ProtocolFileError, match=r"frequencies: 4 Hz is outside"):
         check_against_rig(q, {"min_frequency_hz": 5.0})
-    with pytest.raises(ProtocolFileError, match=r"level: .* max_acceleration_m_s2_peak 2.5"):
+    with pytest.raises(ProtocolFileError, match=r"level: .* max_feet_m_s2_peak 2.5"):
         check_against_rig(q, {"max_acceleration_m_s2_peak": 2.5})
     check_against_rig(q, _RigLimits(max_drive_v_peak=8.0, max_displacement_m_peak=0.05,
                                     min_frequency_hz=1.0, max_frequency_hz=100.0,
                                     max_acceleration_m_s2_peak=5.0))
+
+
+def test_check_against_a_daq_rig_config():
+    from daq.config import Limits
+    std = load_protocol("standard")
+    check_against_rig(std, Limits(max_drive_v_peak=8.0, max_displacement_m_peak=0.025))
+
+    class Cfg:                      # a RigConfig: its .limits are used
+        limits = Limits(max_drive_v_peak=8.0, max_displacement_m_peak=0.010)
+    with pytest.raises(ProtocolFileError, match=r"frequencies: 2 Hz needs 19.0 mm"):
+        check_against_rig(std, Cfg())
+    with pytest.raises(ProtocolFileError, match=r"level: .* max_feet_m_s2_peak 2"):
+        check_against_rig(std, Limits(max_drive_v_peak=8.0, max_displacement_m_peak=0.025,
+                                      max_feet_m_s2_peak=2.0))
