@@ -52,14 +52,16 @@ def utc_now() -> str:
 class EngineOptions:
     """Tuning of the engine. Times are rig time (s) unless named ``_wall_s``."""
 
-    block_s: float = 0.05              # acquisition block = safety/heartbeat period
+    block_s: float = 0.1               # acquisition block = safety/heartbeat period
     watchdog_s: float = 2.0            # controller watchdog (rig time); the heartbeat is per block
     level_settle_cycles: float = 3.0   # wait after a ramp before a level fit: cycles ...
     level_settle_s: float = 0.15       # ... and seconds
     level_fit_cycles: float = 4.0      # level fit window: whole cycles ...
     level_fit_s: float = 0.2           # ... and at least this long
     max_level_updates: int = 6         # more updates than this: the loop failed (fault)
-    resettle_max: int = 2              # extra updates allowed when the level drifts while settling
+    resettle_max: int = 2              # re-convergences allowed when the level drifts while settling
+    converge_fraction: float = 0.5     # the loop converges to this fraction of the tolerance ...
+    resettle_fraction: float = 0.75    # ... and re-converges after settling beyond this fraction
     probe_drive_v_peak: float = 0.25   # loop check: drives probe and 2 x probe, V peak
     probe_fit_s: float = 0.5
     ramp_timeout_s: float = 2.0        # a ramp may take this much longer than slew predicts
@@ -202,10 +204,7 @@ class SweepEngine:
                  until: Callable[[Any], bool] | None = None, max_s: float | None = None):
         """Tick for ``seconds`` of rig time (or, with ``until``, until it returns True for a
         status, failing after ``max_s``). With ``collect``: (feet, head, first_sample)."""
-        if phase != self.phase:
-            for c in self.conditions:
-                c.reset()
-        self.phase = phase
+        self._set_phase(phase)
         start = self.samples
         feet: list[np.ndarray] = []
         head: list[np.ndarray] = []
@@ -229,15 +228,36 @@ class SweepEngine:
             return np.concatenate(feet), np.concatenate(head), first
         return None
 
+    def _set_phase(self, phase: str) -> None:
+        if phase != self.phase:
+            for c in self.conditions:
+                c.reset()
+        self.phase = phase
+
+    def _front(self) -> int:
+        """Sample index the acquisition has received up to (the rig's 'now'); the blocks being
+        read may lag it (transport buffering, a busy host)."""
+        newest = getattr(self.acq, "newest_sample", None)
+        return int(newest()) + 1 if newest is not None else self.samples
+
+    def _catch_up(self) -> None:
+        """Read (and check, and record) the backlog up to the rig's 'now', so that the next
+        samples read were acquired after the command just sent."""
+        target = self._front()
+        while self.samples < target:
+            self._tick()
+
     # ------------------------------------------------------------------ drive
     def _set_drive(self, v: float, phase: str = "ramp") -> None:
         """Set the target drive and wait (heartbeat kept) until the controller's ramp ends."""
         v = float(v)
         ramp_s = abs(v - self.drive) / self.protocol.ramp_rate_v_per_s
+        self._set_phase(phase)
         self.ex.set_amplitude(v)
         self.drive = v
         self._run_for(0.0, phase, until=lambda st: not st.ramping,
                       max_s=ramp_s + self.opt.ramp_timeout_s)
+        self._catch_up()
 
     def _output_on(self, frequency_hz: float, v: float) -> None:
         self.ex.set_frequency(frequency_hz)
@@ -252,6 +272,7 @@ class SweepEngine:
     def _move_to(self, frequency_hz: float, v: float) -> None:
         """Go to a new frequency and drive without ever exceeding the predicted level: lower the
         drive before a frequency change, raise it after."""
+        self._set_phase("ramp")
         if not self.output_is_on:
             self._output_on(frequency_hz, v)
             return
@@ -259,6 +280,7 @@ class SweepEngine:
             self._set_drive(v)
         self.ex.set_frequency(frequency_hz)
         self.freq = frequency_hz
+        self._catch_up()
         if v > self.drive:
             self._set_drive(v)
 
@@ -269,7 +291,7 @@ class SweepEngine:
         self._set_drive(0.0)
         self.ex.output(False)
         self.output_is_on = False
-        self._run_for(self.opt.block_s, "idle")
+        self._run_for(0.0, "idle", until=lambda st: not st.output_on, max_s=1.0)
         if self.ex.output_on():
             raise SafetyFault("output still on after OUTP OFF", "output_on")
         self.event("drive", "drive off (ramped out)")
@@ -282,7 +304,8 @@ class SweepEngine:
         feet, _head, _first = self._run_for(n, "level", collect=True)
         return fit_amplitude(feet, self.fs, f)
 
-    def _converge(self, ctl: LevelController, max_updates: int) -> tuple[int, float]:
+    def _converge(self, ctl: LevelController, max_updates: int,
+                  first_max_ratio: float | None = None) -> tuple[int, float]:
         """Level loop: returns (updates made, last measured feet m/s² peak)."""
         updates = 0
         a = self._level_fit()
@@ -291,7 +314,7 @@ class SweepEngine:
                 raise SafetyFault(f"level did not converge at {self.freq:g} Hz after {updates} "
                                   f"updates (feet {a:.3g} m/s² peak, target "
                                   f"{ctl.target_m_s2_peak:.3g})", "level_loop")
-            v = ctl.update(self.drive, a)
+            v = ctl.update(self.drive, a, first_max_ratio if updates == 0 else None)
             if v > ctl.max_drive_v_peak * (1 + 1e-9):
                 raise SafetyFault(f"drive saturation: {v:.2f} V peak would be needed at "
                                   f"{self.freq:g} Hz (max drive {ctl.max_drive_v_peak:g} V)",
@@ -405,18 +428,21 @@ class SweepEngine:
 
     def _run_step(self, step: Any) -> None:
         f, target = step.frequency_hz, step.level_m_s2_peak
-        ctl = LevelController(target, step.tolerance, self.max_drive)
-        gain = self.gains.predict(f)
-        v = min(target * gain * self.gains.aim(f), self.max_drive)
+        # converge to half the tolerance, so that slow drift while settling (the body's lightly
+        # damped modes load the platform) stays inside it; re-converge beyond 3/4 of it
+        ctl = LevelController(target, self.opt.converge_fraction * step.tolerance, self.max_drive)
+        drift = LevelController(target, self.opt.resettle_fraction * step.tolerance, self.max_drive)
+        frac = self.gains.probe_fraction(f)
+        v = min(target * self.gains.predict_low(f) * frac, self.max_drive)
         self.target = target
         self.event("step", f"step {step.index + 1}/{len(self.plan)}: {f:g} Hz", index=step.index,
                    frequency_hz=f)
         self._move_to(f, v)
-        updates, a = self._converge(ctl, self.opt.max_level_updates)
+        updates, a = self._converge(ctl, self.opt.max_level_updates, first_max_ratio=2.0 / frac)
         for _ in range(self.opt.resettle_max + 1):
             feet, _h, _ = self._run_for(step.settle_s, "settle", collect=True)
             a = fit_amplitude(feet, self.fs, f) if len(feet) >= self.fs / f else a
-            if ctl.within(a):
+            if drift.within(a):
                 break
             self.event("level", f"level drifted to {ctl.error(a):+.1%} while settling: re-converging")
             extra, a = self._converge(ctl, self.opt.max_level_updates)
@@ -479,19 +505,28 @@ class SweepEngine:
             if old is not None:
                 signal.signal(signal.SIGINT, old)
 
-    def _rig_now(self, t_wall0: float, s0: int) -> float:
-        """Rig time elapsed since (t_wall0, sample s0): from samples read when the stream runs,
-        else from the wall clock and the rig's speed (conservative)."""
-        by_wall = (time.monotonic() - t_wall0) * self.opt.speed
-        return max(by_wall, (self.samples - s0) / self.fs)
+    def _front_or_none(self) -> int | None:
+        try:
+            return self._front()
+        except Exception:  # noqa: BLE001 - the stream may be the fault
+            return None
+
+    def _rig_elapsed(self, t_wall0: float, front0: int | None) -> float:
+        """Rig time since (t_wall0, front0): from the acquisition's front (samples received)
+        when the stream runs, else from the wall clock times the rig's speed (an upper bound)."""
+        front1 = self._front_or_none() if front0 is not None else None
+        if front1 is not None:
+            return (front1 - front0) / self.fs
+        return (time.monotonic() - t_wall0) * self.opt.speed
 
     def _abort_and_verify(self, cause: str) -> None:
-        t0, s0 = time.monotonic(), self.samples
+        t0 = time.monotonic()
         abort_error = None
         try:
             self.ex.abort()              # first: nothing may delay the stop
         except Exception as exc:  # noqa: BLE001 - keep trying to verify
             abort_error = exc
+        front0 = self._front_or_none()
         self._emit_safe(R.Event(self.rig_time_s, "fault", cause, utc_now(), {"fault": self.fault_kind}))
         verified, last_error, stream_ok = False, None, True
         while time.monotonic() - t0 < self.opt.stop_timeout_wall_s:
@@ -509,7 +544,7 @@ class SweepEngine:
                 stream_ok = self._tail_block()
             else:
                 time.sleep(0.002)
-        took = self._rig_now(t0, s0)
+        took = self._rig_elapsed(t0, front0)
         event = self._safe_event
         if verified:
             event("abort", f"drive off verified (OUTP? = 0) {took:.3f} s rig time after the "

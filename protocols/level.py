@@ -73,13 +73,18 @@ class LevelController:
     def within(self, measured_m_s2_peak: float) -> bool:
         return abs(self.error(measured_m_s2_peak)) <= self.tolerance
 
-    def update(self, drive_v_peak: float, measured_m_s2_peak: float) -> float:
+    def update(self, drive_v_peak: float, measured_m_s2_peak: float,
+               max_ratio: float | None = None) -> float:
         """The next drive, V peak (unclamped by the ceiling: the caller refuses a drive above
-        ``max_drive_v_peak`` as saturation rather than silently running below the target)."""
+        ``max_drive_v_peak`` as saturation rather than silently running below the target).
+        ``max_ratio`` overrides the upper bound (the first update from a probe drive at a known
+        fraction f of the prediction may go up to 2/f). A measurement that is not a positive
+        number leaves the drive unchanged (never raise the drive on a bad fit)."""
         if not (measured_m_s2_peak > 0 and math.isfinite(measured_m_s2_peak)):
-            return drive_v_peak * self.max_ratio
+            return drive_v_peak
+        hi = self.max_ratio if max_ratio is None else max_ratio
         ratio = self.target_m_s2_peak / measured_m_s2_peak
-        ratio = min(self.max_ratio, max(self.min_ratio, ratio))
+        ratio = min(hi, max(self.min_ratio, ratio))
         return drive_v_peak * ratio
 
 
@@ -97,17 +102,25 @@ class GainMemory:
     def __bool__(self) -> bool:
         return bool(self.points)
 
-    def aim(self, frequency_hz: float) -> float:
-        """Fraction of the target to aim the first drive at (approach from below): 0.97 when
-        ``frequency_hz`` lies between known points or within 15 % of one, else 0.8 (an
-        extrapolated gain may be far off; the level update then closes the gap)."""
+    def probe_fraction(self, frequency_hz: float) -> float:
+        """Fraction of the predicted drive to start a step at (approach from below, then one
+        update to the target): 0.5 within 0.2 octave of a converged step, else 0.25. The rig's
+        drive per m/s² changes by up to ~4x between frequencies 0.7 octave apart (the body's
+        resonance loads the platform), so a far jump starts low enough to stay below the
+        target even then."""
         if not self.points:
-            return 0.8
-        fs = sorted(self.points)
-        if fs[0] <= frequency_hz <= fs[-1] and len(fs) > 1:
-            return 0.97
-        near = min(abs(math.log(frequency_hz / f)) for f in fs)
-        return 0.97 if near <= math.log(1.15) else 0.8
+            return 0.25
+        near = min(abs(math.log2(frequency_hz / f)) for f in self.points)
+        return 0.5 if near <= 0.2 else 0.25
+
+    def predict_low(self, frequency_hz: float) -> float | None:
+        """The lower of the nearest point's gain and :meth:`predict` (V per m/s² peak): the
+        cautious prediction for a first drive."""
+        g = self.predict(frequency_hz)
+        if g is None:
+            return None
+        f1 = min(self.points, key=lambda f: abs(math.log(f / frequency_hz)))
+        return min(g, self.points[f1])
 
     def predict(self, frequency_hz: float) -> float | None:
         """Predicted V per m/s² peak at ``frequency_hz``, or None when nothing is known."""

@@ -21,6 +21,7 @@ this process (PR_SET_PDEATHSIG) and is terminated at the end.
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import datetime as _dt
 import json
 import math
@@ -261,7 +262,7 @@ def _exposure_check(inp: _Inputs, opt: SweepOptions) -> tuple[tuple[float, float
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         earlier = exposures_today(opt.out_dir, inp.subject.id, today) if opt.out_dir.is_dir() else []
-    predicted = predicted_exposure(inp.plan[inp.first:], inp.protocol)
+    predicted = predicted_exposure(inp.plan[inp.first:])
     check = check_exposure(predicted, earlier, inp.protocol.exposure)
     if check.status == "refuse":
         raise SweepInputError(f"exposure: subject {inp.subject.id}: {check.reason}")
@@ -295,7 +296,13 @@ def run_sweep(opt: SweepOptions, out: TextIO | None = None, err: TextIO | None =
             for f in opt.sim_faults:
                 args += ["--fault", f]
             sim = SimRigProcess(args)
-            cfg = RigConfig.from_announcement(sim.announcement)
+            known = ("serial_port", "can", "dbc", "nodes", "limits", "identity")
+            cfg = RigConfig.from_announcement({k: v for k, v in sim.announcement.items()
+                                               if k in known})
+            # the stream timeout is in rig time; at --speed N it is N times shorter in wall
+            # time, where host scheduling jitter (tens of ms on a busy machine) is not a fault
+            cfg = dataclasses.replace(cfg, stream_timeout_s=max(cfg.stream_timeout_s,
+                                                                0.025 * speed))
         else:
             speed = 1.0
             cfg = load_rig_config(opt.rig)
@@ -338,7 +345,8 @@ def _run(opt, inp, cfg, speed, exposure_before, warning, out, sim) -> int:
             subject_id=inp.subject.id, protocol_name=inp.protocol.name, started_utc=utc_now(),
             software_version=SOFTWARE_VERSION, sample_rate_hz=float(rig.acquisition.sample_rate_hz),
             subject_source=inp.subject_text, protocol_source=inp.protocol_text,
-            rig_source=cfg.source, model_parameters=inp.model.to_dict(),
+            rig_source=json.dumps(sim.announcement) if sim is not None else cfg.source,
+            model_parameters=inp.model.to_dict(),
             plan=tuple(s.to_dict() for s in inp.plan), sim_truth=sim_truth,
             resumed_from=inp.resumed_from, first_step_index=inp.first)
         options = EngineOptions(speed=speed, watchdog_s=max(2.0, 0.5 * speed))

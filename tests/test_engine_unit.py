@@ -187,13 +187,15 @@ def test_operator_confirms_after_rest():
 def test_level_controller_bounds_and_gain_memory():
     c = LevelController(3.0, 0.02, 8.0)
     assert c.update(1.0, 1.0) == 2.0                # ×3 bounded to ×2
+    assert c.update(1.0, 1.0, max_ratio=8.0) == 3.0
+    assert c.update(1.0, float("nan")) == 1.0       # a bad fit never raises the drive
     assert c.update(1.0, 12.0) == 0.5               # ÷4 bounded to ÷2
     assert abs(c.update(1.0, 2.9) - 3.0 / 2.9) < 1e-12
     g = GainMemory()
     g.remember(10.0, 1.0, 2.0)
     g.remember(20.0, 2.0, 2.0)
     assert abs(g.predict(14.142) - 0.7071) < 1e-3   # log-log interpolation
-    assert g.aim(14.0) > 0.9 and g.aim(40.0) < 0.9
+    assert g.probe_fraction(21.0) == 0.5 and g.probe_fraction(40.0) == 0.25
 
 
 def test_fit_amplitude_whole_cycles_with_gaps():
