@@ -185,6 +185,12 @@ class FakeAccelNodes:
             data = self.encode(role, int(f), s, clipping, sensor_fault)
             self.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
 
+    def send_raw(self, role: str, payloads) -> None:
+        """Send pre-encoded acceleration payloads of ``role`` as they are."""
+        fid = self.db.get_message_by_name(self.messages[role]).frame_id
+        for data in payloads:
+            self.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)

@@ -1,0 +1,356 @@
+"""Acquisition of the two accelerometer nodes (feet, head) over any python-can bus.
+
+A reader thread only queues received frames of the nodes, in arrival order (no decoding); the
+consumer (:meth:`Acquisition.read_block`) decodes what has arrived in bulk with numpy
+(:mod:`daq.frames`), unwraps the 12-bit frame counters, puts every sample at its index on the
+shared sample clock (sample index = 3*unwrapped(seq)+k, 0 at start) and hands out blocks of both
+nodes aligned on that clock. A frame that never arrived leaves NaN at its place and is counted.
+
+Faults, latched (raised again by every later read_block until the next start()):
+* StreamLost: one node's newest sample lags the other's by more than ``stream_timeout_s`` of
+  rig time; or no frame at all arrives for ``timeout_s`` of wall time; or the bus fails.
+* SensorFault: a frame's sensor_fault bit, a node STATUS in state FAULT, or a stuck sensor
+  (``stuck_samples`` consecutive bit-identical raw samples).
+* SensorClipping: a frame's clipping bit (``on_clipping="flag"`` only marks ``Block.clipping``).
+"""
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from daq import frames as F
+from daq.config import ROLES, NodeConfig
+from daq.errors import DaqError, DeviceTimeout, SensorClipping, SensorFault, StreamLost
+
+_POLL_S = 0.002
+
+
+@dataclass(frozen=True)
+class Block:
+    """``n`` consecutive samples of both nodes from ``first_sample`` on, in m/s² (calibrated).
+    ``lost_samples`` counts the NaN entries of both arrays together (``lost_by_node`` each)."""
+
+    first_sample: int
+    sample_rate_hz: float
+    feet_m_s2: np.ndarray
+    head_m_s2: np.ndarray
+    lost_samples: int = 0
+    clipping: bool = False
+    lost_by_node: dict = field(default_factory=dict)
+
+    @property
+    def rig_time_s(self) -> float:
+        return self.first_sample / self.sample_rate_hz
+
+
+class _Stream:
+    """Per-node receive state: samples not yet delivered, from sample index ``base`` on."""
+
+    def __init__(self, role: str, layout: F.AccelLayout, correction: float):
+        self.role, self.layout = role, layout
+        self.gain = layout.scale_m_s2 * correction
+        self.offset = layout.offset_m_s2 * correction
+        self.reset()
+
+    def reset(self) -> None:
+        self.prev_frame = -1
+        self.newest_frame = -1
+        self.vals = np.full(4096, np.nan)
+        self.have = np.zeros(4096, bool)
+        self.clip = np.zeros(4096, bool)
+        self.last_raw, self.run = None, 0
+        self.counters = dict(frames=0, lost_frames=0, lost_samples=0, duplicate_frames=0, late_frames=0)
+
+    @property
+    def newest_sample(self) -> int:
+        return 3 * self.newest_frame + 2
+
+    def _ensure(self, size: int) -> None:
+        if size > self.vals.size:
+            n = max(size, 2 * self.vals.size)
+            for name, fill in (("vals", np.nan), ("have", False), ("clip", False)):
+                old = getattr(self, name)
+                new = np.full(n, fill, dtype=old.dtype)
+                new[:old.size] = old
+                setattr(self, name, new)
+
+    def drain(self, items: list, base: int, stuck_samples: int, raise_clipping: bool) -> int:
+        """Decode and place payloads ``items`` (arrival order); returns how many were taken."""
+        if not items:
+            return 0
+        d = F.decode_accel(b"".join(items))
+        if d.fault.any():
+            raise SensorFault(self.role, "sensor_fault bit set in its frames")
+        if raise_clipping and d.clipping.any():
+            raise SensorClipping(self.role)
+        self._check_stuck(d.raw.reshape(-1), stuck_samples)
+        fr = F.unwrap_seq(d.seq, self.prev_frame)
+        self.prev_frame = int(fr[-1])
+        uniq, first = np.unique(fr, return_index=True)
+        self.counters["duplicate_frames"] += fr.size - uniq.size
+        late = 3 * uniq + 2 < base
+        self.counters["late_frames"] += int(late.sum())
+        keep = first[~late]
+        fr, raw, clip = fr[keep], d.raw[keep], d.clipping[keep]
+        if fr.size == 0:
+            return len(items)
+        idx = (3 * fr[:, None] + np.arange(3)).reshape(-1) - base
+        ok = idx >= 0
+        idx, raw, clip3 = idx[ok], raw.reshape(-1)[ok], np.repeat(clip, 3)[ok]
+        self._ensure(int(idx.max()) + 1)
+        dup = self.have[idx]
+        if dup.any():  # whole frames already there: keep the first copy
+            self.counters["duplicate_frames"] += np.unique((idx[dup] + base) // 3).size
+            idx, raw, clip3 = idx[~dup], raw[~dup], clip3[~dup]
+        self.vals[idx] = raw * self.gain + self.offset
+        self.have[idx] = True
+        self.clip[idx] = clip3
+        self.counters["frames"] += np.unique((idx + base) // 3).size
+        self.newest_frame = max(self.newest_frame, int(fr.max()))
+        return len(items)
+
+    def _check_stuck(self, flat: np.ndarray, stuck_samples: int) -> None:
+        change = np.flatnonzero(flat[1:] != flat[:-1]) + 1
+        bounds = np.concatenate(([0], change, [flat.size]))
+        lengths = np.diff(bounds)
+        if self.last_raw is not None and flat[0] == self.last_raw:
+            lengths[0] += self.run
+        if lengths.max() >= stuck_samples:
+            raise SensorFault(self.role, f"stuck: {int(lengths.max())} consecutive identical samples")
+        self.last_raw, self.run = int(flat[-1]), int(lengths[-1])
+
+    def take(self, base: int, n: int) -> tuple[np.ndarray, int, bool]:
+        """Remove samples base..base+n-1: (values with NaN for lost, lost count, any clipping)."""
+        self._ensure(n)
+        vals = self.vals[:n].copy()
+        have = self.have[:n]
+        lost = n - int(have.sum())
+        last_of_frame = (np.arange(base, base + n) % 3) == 2
+        self.counters["lost_samples"] += lost
+        self.counters["lost_frames"] += int((last_of_frame & ~have).sum())
+        clip = bool(self.clip[:n].any())
+        self.vals, self.have, self.clip = self.vals[n:], self.have[n:], self.clip[n:]
+        self._ensure(4096)
+        return vals, lost, clip
+
+
+class Acquisition:
+    """Time-aligned blocks of feet and head acceleration (m/s²) from a python-can bus.
+
+    ``bus_kwargs`` go to ``can.Bus`` as they are (interface, channel, bitrate, ...); ``nodes``
+    maps role ("feet", "head") to :class:`daq.config.NodeConfig`; ``sample_rate_hz`` is the
+    shared sample clock. ``stuck_samples`` defaults to 0.2 s of samples.
+    """
+
+    def __init__(self, bus_kwargs: dict, dbc_path=None, nodes: dict[str, NodeConfig] | None = None,
+                 sample_rate_hz: int = 1000, stream_timeout_s: float = 0.25,
+                 stuck_samples: int | None = None, on_clipping: str = "raise",
+                 command_timeout_s: float = 1.0):
+        if nodes is None or set(nodes) != set(ROLES):
+            raise ValueError(f"nodes must map exactly {ROLES} to NodeConfig")
+        if on_clipping not in ("raise", "flag"):
+            raise ValueError("on_clipping must be 'raise' or 'flag'")
+        self.sample_rate_hz = int(sample_rate_hz)
+        self.stream_timeout_s = float(stream_timeout_s)
+        self.stuck_samples = int(stuck_samples or max(2, round(0.2 * self.sample_rate_hz)))
+        self.command_timeout_s = float(command_timeout_s)
+        self._raise_clipping = on_clipping == "raise"
+        self._db = F.load_dbc(dbc_path)
+        self._streams = {r: _Stream(r, F.check_accel_layout(self._db, nodes[r].message),
+                                    nodes[r].sensitivity_correction) for r in ROLES}
+        self._accel_ids = frozenset(s.layout.frame_id for s in self._streams.values())
+        self._rx: deque = deque()     # (arbitration id, payload) of both nodes, arrival order
+        self._status_msg = {}
+        for r in ROLES:
+            msg = self._db.get_message_by_name(F.status_message_for(nodes[r].message))
+            self._status_msg[msg.frame_id] = (r, msg)
+        self._status_q: deque = deque()
+        self._bad_frames: dict[int, int] = {}
+        self._cursor = 0
+        self._started = False
+        self._fault: DaqError | None = None
+        self._reader_error: BaseException | None = None
+        self._last_progress = time.monotonic()
+        try:
+            self._bus = can.Bus(**bus_kwargs)
+        except (can.CanError, OSError, ValueError, ImportError) as exc:
+            raise DaqError(f"CAN bus {bus_kwargs}: cannot open: {exc}") from exc
+        self._bus_desc = f"{bus_kwargs.get('interface')}:{bus_kwargs.get('channel')}"
+        self._stop_evt = threading.Event()
+        self._thread = threading.Thread(target=self._reader, name="daq-can-reader", daemon=True)
+        self._thread.start()
+
+    # --- receive thread: sort frames by id, nothing else ------------------------------------
+    def _reader(self) -> None:
+        recv, accel, status, stop = self._bus.recv, self._accel_ids, self._status_msg, self._stop_evt
+        bad, append = self._bad_frames, self._rx.append
+        try:
+            while not stop.is_set():
+                msg = recv(0.05)
+                if msg is None:
+                    continue
+                if msg.arbitration_id in accel:
+                    if len(msg.data) == 8 and not msg.is_extended_id:
+                        append((msg.arbitration_id, msg.data))
+                    else:  # wrong length or an extended id that happens to match: not ours
+                        bad[msg.arbitration_id] = bad.get(msg.arbitration_id, 0) + 1
+                elif msg.arbitration_id in status:
+                    self._status_q.append((msg.arbitration_id, bytes(msg.data)))
+        except Exception as exc:  # noqa: BLE001 - handed to the consumer as StreamLost
+            self._reader_error = exc
+
+    # --- node commands ---------------------------------------------------------------------
+    def _command(self, command: int, rate: int, done, what: str) -> dict[str, dict]:
+        """Send NODE_CMD to all nodes; wait until each node's STATUS satisfies ``done``."""
+        self._check_reader()
+        self._status_q.clear()
+        fid, data = F.encode_node_cmd(self._db, F.NODE_ALL, command, rate)
+        try:
+            self._bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False), timeout=1.0)
+        except (can.CanError, OSError) as exc:
+            raise DaqError(f"CAN bus {self._bus_desc}: cannot send NODE_CMD {what}: {exc}") from exc
+        answers: dict[str, dict] = {}
+        deadline = time.monotonic() + self.command_timeout_s
+        while len(answers) < len(ROLES):
+            while self._status_q:
+                fid, payload = self._status_q.popleft()
+                role, msg = self._status_msg[fid]
+                st = msg.decode(payload, decode_choices=False)
+                if done(st):
+                    answers[role] = st
+            if len(answers) == len(ROLES):
+                break
+            if time.monotonic() > deadline:
+                missing = "+".join(r for r in ROLES if r not in answers)
+                raise DeviceTimeout(f"accelerometer {missing}",
+                                    f"no STATUS answer to NODE_CMD {what} within {self.command_timeout_s:g} s")
+            self._check_reader()
+            time.sleep(_POLL_S)
+        return answers
+
+    def start(self) -> None:
+        """Stop, set the sample rate, start both nodes at once; sample 0 is the start."""
+        self._command(F.CMD_STOP, 0, lambda st: st["state"] == F.STATE_IDLE, "STOP")
+        rate = self.sample_rate_hz
+        ans = self._command(F.CMD_SET_RATE, rate,
+                            lambda st: st["sample_rate_hz"] == rate or st["error"] == 2, "SET_RATE")
+        for role, st in ans.items():
+            if st["error"] == 2 or st["sample_rate_hz"] != rate:
+                raise DaqError(f"accelerometer {role}: sample rate {rate} Hz not supported")
+        self._rx.clear()  # nodes are idle: whatever was queued is from before
+        for s in self._streams.values():
+            s.reset()
+        self._cursor, self._fault, self._started = 0, None, True
+        ans = self._command(F.CMD_START, rate, lambda st: st["state"] in (F.STATE_STREAMING, F.STATE_FAULT),
+                            "START")
+        for role, st in ans.items():
+            if st["state"] == F.STATE_FAULT:
+                self._started = False
+                raise SensorFault(role, f"node refused START: {F.STATUS_ERRORS.get(st['error'], st['error'])}")
+        self._last_progress = time.monotonic()
+
+    def stop(self) -> None:
+        """NODE_CMD STOP to all nodes (waits briefly for their answer; never raises on that)."""
+        was = self._started
+        self._started = False
+        if was and self._reader_error is None:
+            try:
+                self._command(F.CMD_STOP, 0, lambda st: st["state"] == F.STATE_IDLE, "STOP")
+            except DaqError:
+                pass
+
+    def close(self) -> None:
+        """Stop the nodes, the reader thread and the bus (idempotent)."""
+        if self._stop_evt.is_set():
+            return
+        try:
+            self.stop()
+        finally:
+            self._stop_evt.set()
+            self._thread.join(timeout=2.0)
+            self._bus.shutdown()
+
+    def __enter__(self) -> "Acquisition":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # --- consumer --------------------------------------------------------------------------
+    @property
+    def counters(self) -> dict[str, dict[str, int]]:
+        """Per node: frames (received, unique), lost_frames, lost_samples (delivered as NaN),
+        duplicate_frames, late_frames (arrived after their samples were delivered), bad_frames
+        (the node's id with a wrong length or extended id; since the bus was opened)."""
+        out = {r: dict(s.counters) for r, s in self._streams.items()}
+        for r, s in self._streams.items():
+            out[r]["bad_frames"] = self._bad_frames.get(s.layout.frame_id, 0)
+        return out
+
+    def _check_reader(self) -> None:
+        if self._reader_error is not None:
+            raise StreamLost("feet+head", f"CAN bus {self._bus_desc} receive failed: {self._reader_error}")
+
+    def _poll(self) -> None:
+        """Take in what arrived and check for faults (latching any)."""
+        if self._fault is not None:
+            raise self._fault
+        try:
+            self._check_reader()
+            rx = self._rx
+            items = [rx.popleft() for _ in range(len(rx))]   # one snapshot of both nodes
+            for s in self._streams.values():
+                fid = s.layout.frame_id
+                s.drain([d for i, d in items if i == fid], self._cursor, self.stuck_samples, self._raise_clipping)
+            if items:
+                self._last_progress = time.monotonic()
+            while self._status_q:
+                fid, payload = self._status_q.popleft()
+                role, msg = self._status_msg[fid]
+                st = msg.decode(payload, decode_choices=False)
+                if st["state"] == F.STATE_FAULT:
+                    raise SensorFault(role, f"node status FAULT: {F.STATUS_ERRORS.get(st['error'], st['error'])}")
+            feet, head = self._streams["feet"], self._streams["head"]
+            limit = self.stream_timeout_s * self.sample_rate_hz
+            for a, b in ((feet, head), (head, feet)):
+                lag = a.newest_sample - b.newest_sample
+                if lag > limit:
+                    raise StreamLost(b.role, f"no frames for {lag / self.sample_rate_hz:.3f} s of rig time "
+                                             f"while {a.role} runs (limit {self.stream_timeout_s:g} s)")
+        except DaqError as exc:
+            self._fault = exc
+            raise
+
+    def newest_sample(self) -> int:
+        """The newest sample index both nodes have reached (-1 before any): rig time * rate."""
+        self._poll()
+        return min(s.newest_sample for s in self._streams.values())
+
+    def read_block(self, n_samples: int, timeout_s: float = 1.0) -> Block:
+        """The next ``n_samples`` of both nodes (blocking). ``timeout_s``: wall time without any
+        frame arriving after which the streams count as lost (StreamLost)."""
+        if not self._started:
+            raise DaqError("acquisition: read_block() before start()")
+        n = int(n_samples)
+        if n <= 0:
+            raise ValueError(f"n_samples must be > 0 (got {n_samples})")
+        end = self._cursor + n - 1
+        while True:
+            self._poll()
+            if all(s.newest_sample >= end for s in self._streams.values()):
+                break
+            if time.monotonic() - self._last_progress > timeout_s:
+                waiting = "+".join(r for r, s in self._streams.items() if s.newest_sample < end)
+                exc = StreamLost(waiting, f"no frames for {timeout_s:g} s of wall time")
+                self._fault = exc
+                raise exc
+            time.sleep(_POLL_S)
+        base = self._cursor
+        (fv, fl, fc), (hv, hl, hc) = (self._streams[r].take(base, n) for r in ROLES)
+        self._cursor += n
+        return Block(base, float(self.sample_rate_hz), fv, hv, fl + hl, fc or hc, {"feet": fl, "head": hl})
