@@ -261,8 +261,8 @@ def _parse_tables(top: _Table) -> dict[str, Any]:
     value = lv.number("value")
     level_m_s2 = value * LEVEL_UNITS[unit]
     if level_m_s2 > CEILINGS["level_m_s2_peak"] * (1 + 1e-12):
-        raise lv.err("value", f"{value:g} {unit} = {level_m_s2 / G_M_S2:.3g} g peak is beyond the "
-                     "software's safety ceiling of 1.0 g peak")
+        raise lv.err("value", f"{value:g} {unit} ({level_m_s2:.4g} m/s², {level_m_s2 / G_M_S2:.3g} g "
+                     "peak) is beyond the software's safety ceiling of 1.0 g peak")
     freqs = _frequencies(top.table("frequencies", ("values_hz", "start_hz", "stop_hz", "step_hz",
                                                    "per_octave", "refine_hz", "order")))
     f_min = min(freqs)

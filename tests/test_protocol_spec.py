@@ -4,6 +4,8 @@ from __future__ import annotations
 import copy
 import math
 import pathlib
+import subprocess
+import sys
 
 import pytest
 
@@ -172,7 +174,7 @@ REFUSALS = [
     (dict(limits__head_m_s2_peak=-1.0), "limits.head_m_s2_peak", "> 0"),
     (dict(settle__seconds=-1.0), "settle.seconds", ">= 0"),
     # the software's absolute ceilings
-    (dict(level={"value": 1.5, "unit": "g_peak"}), "level.value", "1.5 g peak", "ceiling"),
+    (dict(level={"value": 1.5, "unit": "g_peak"}), "level.value", "1.5 g peak)", "ceiling"),
     (dict(level={"value": 0.8, "unit": "g_rms"}), "level.value", "ceiling"),
     (dict(level={"value": 10.0, "unit": "m_s2_peak"}), "level.value", "ceiling"),
     (dict(frequencies={"values_hz": [4.0, 200.0]}), "frequencies.values_hz[1]", "200", "1-80 Hz"),
@@ -292,3 +294,24 @@ def test_check_against_a_daq_rig_config():
     with pytest.raises(ProtocolFileError, match=r"level: .* max_feet_m_s2_peak 2"):
         check_against_rig(std, Limits(max_drive_v_peak=8.0, max_displacement_m_peak=0.025,
                                       max_feet_m_s2_peak=2.0))
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("changes,field", [
+    (dict(level={"value": 1.5, "unit": "g_peak"}), "level.value"),
+    (dict(frequencies={"values_hz": [4.0, 200.0]}), "frequencies.values_hz[1]"),
+    (dict(settle__cycels=5), "settle.cycels"),
+])
+def test_wbv_sweep_refuses_before_anything_exists(tmp_path, changes, field):
+    """Through the CLI: exit status 2, one line naming the field, nothing written to --out."""
+    p = write(tmp_path, variant(**changes))
+    out = tmp_path / "out"
+    out.mkdir()
+    r = subprocess.run([sys.executable, "-m", "wbvcli", "sweep", "--subject", "us-50th-male",
+                        "--protocol", str(p), "--out", str(out), "--yes", "--no-view"],
+                       capture_output=True, text=True, timeout=50,
+                       cwd=pathlib.Path(__file__).resolve().parents[1])
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert lines == [lines[0]] and lines[0].startswith(f"wbv: error: {p}: {field}: ")
+    assert "Traceback" not in r.stderr and list(out.iterdir()) == []
