@@ -144,9 +144,9 @@ def test_rest_by_exposure_time():
             block = 0.0
         block += motion
         worst = max(worst, block)
-    assert any(s.rest_before_s for s in plan)
-    assert worst <= 10.0 or worst == max(LEVEL_CONTROL_S + s.settle_s + s.measure_s for s in plan)
-    assert plan[0].rest_before_s == 0.0
+    # motion per step 8.8, 5.2, 3.9, 3.8, 3.8 s: 8.8 | 5.2 + 3.9 | 3.8 + 3.8
+    assert [s.rest_before_s for s in plan] == [0.0, 30.0, 0.0, 30.0, 0.0]
+    assert worst <= 10.0
     # both rules: whichever comes first
     p = proto(**{"after_steps = 2\n": "after_steps = 4\nafter_exposure_s = 1000.0\n"})
     assert [s.rest_before_s for s in make_plan(p)] == [0, 0, 0, 0, 30.0]
