@@ -1,0 +1,17 @@
+"""Drivers, wire formats and acquisition of the rig (see docs/interfaces.md, docs/hardware.md).
+
+Wire formats: :mod:`daq.exciter_protocol` (serial command set), ``daq/accel.dbc`` (CAN).
+"""
+from daq.acquisition import Acquisition, Block
+from daq.config import ExciterConfig, Limits, NodeConfig, RigConfig, RigConfigError, load_rig_config
+from daq.errors import (DaqError, DeviceError, DeviceFault, DeviceTimeout, ProtocolError, SensorClipping,
+                        SensorFault, StreamLost)
+from daq.exciter import BACKENDS, ExciterController, ExciterStatus, SerialExciter, open_exciter, register_backend
+from daq.rig import Rig, open_rig
+
+__all__ = [
+    "Acquisition", "Block", "ExciterConfig", "Limits", "NodeConfig", "RigConfig", "RigConfigError",
+    "load_rig_config", "DaqError", "DeviceError", "DeviceFault", "DeviceTimeout", "ProtocolError",
+    "SensorClipping", "SensorFault", "StreamLost", "BACKENDS", "ExciterController", "ExciterStatus",
+    "SerialExciter", "open_exciter", "register_backend", "Rig", "open_rig",
+]

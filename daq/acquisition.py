@@ -15,6 +15,7 @@ Faults, latched (raised again by every later read_block until the next start()):
 """
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections import deque
@@ -139,6 +140,20 @@ class _Stream:
         return vals, lost, clip
 
 
+class _DropIncomplete(logging.Filter):
+    """python-can's socketcand client warns whenever a frame straddles two socket reads, which
+    at kHz frame rates is constantly, and loses nothing by it: drop that one message."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith("Got incomplete message")
+
+
+def _quiet_socketcand() -> None:
+    log = logging.getLogger("can.interfaces.socketcand.socketcand")
+    if not any(isinstance(f, _DropIncomplete) for f in log.filters):
+        log.addFilter(_DropIncomplete())
+
+
 class Acquisition:
     """Time-aligned blocks of feet and head acceleration (m/s²) from a python-can bus.
 
@@ -167,7 +182,7 @@ class Acquisition:
         self._rx: deque = deque()     # (arbitration id, payload) of both nodes, arrival order
         self._status_msg = {}
         for r in ROLES:
-            msg = self._db.get_message_by_name(F.status_message_for(nodes[r].message))
+            msg = self._db.get_message_by_name(nodes[r].status_message or F.status_message_for(nodes[r].message))
             self._status_msg[msg.frame_id] = (r, msg)
         self._status_q: deque = deque()
         self._bad_frames: dict[int, int] = {}
@@ -176,6 +191,8 @@ class Acquisition:
         self._fault: DaqError | None = None
         self._reader_error: BaseException | None = None
         self._last_progress = time.monotonic()
+        if bus_kwargs.get("interface") == "socketcand":
+            _quiet_socketcand()
         try:
             self._bus = can.Bus(**bus_kwargs)
         except (can.CanError, OSError, ValueError, ImportError) as exc:
