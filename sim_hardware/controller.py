@@ -50,6 +50,7 @@ class ExciterController:
         self.stopping = False       # ramping down to output off
         self.fast_ramp = False      # ramp-down at the abort slew
         self.last_command_s = 0.0
+        self._k = np.arange(0)
         self._reset_settings()
 
     def _reset_settings(self) -> None:
@@ -205,17 +206,21 @@ class ExciterController:
 
     # -- waveform -------------------------------------------------------------------------------
     def drive(self, n: int) -> np.ndarray:
-        """The next ``n`` drive samples (V at the amplifier input); advances ramp and phase."""
+        """The next ``n`` drive samples (V at the amplifier input; None = output off, all zero);
+        advances ramp and phase."""
+        if self._k.size != n:
+            self._k = np.arange(n, dtype=float)
         w = 2.0 * math.pi * self.freq_hz * self.dt
-        phases = self.phase_rad + w * np.arange(n)
-        self.phase_rad = float((self.phase_rad + w * n) % (2.0 * math.pi))
+        phase0 = self.phase_rad
+        self.phase_rad = float((phase0 + w * n) % (2.0 * math.pi))
         if not self.energised:
             self.actual_v = 0.0
             self.saturated = False
-            return np.zeros(n)
+            return None
+        phases = phase0 + w * self._k
         goal = self._goal()
         rate = P.ABORT_SLEW_V_PER_S if (self.stopping and self.fast_ramp) else self.slew_v_per_s
-        steps = rate * self.dt * np.arange(1, n + 1)
+        steps = (rate * self.dt) * (self._k + 1.0)
         a0 = self.actual_v
         amp = np.minimum(a0 + steps, goal) if goal >= a0 else np.maximum(a0 - steps, goal)
         self.actual_v = float(amp[-1])

@@ -33,6 +33,7 @@ NODE_IDS = {"feet": 1, "head": 2}
 NODE_MESSAGES = {"feet": "FEET_ACCEL", "head": "HEAD_ACCEL"}
 BLOCK = 15                  # samples per physics block (15 ms at 1 kHz)
 MAX_BATCH_BLOCKS = 40       # blocks computed per wake-up at most
+MIN_WAKE_S = 0.004          # wall time between wake-ups at least (batches blocks at high speed)
 
 
 class SimRigError(ValueError):
@@ -124,10 +125,9 @@ class SimRig:
                           "node_id": NODE_IDS[n], "status_message": F.status_message_for(NODE_MESSAGES[n])}
                       for n in NODE_IDS},
             "limits": {"max_drive_v_peak": p.max_drive_v_peak,
-                       "max_displacement_m_peak": p.max_displacement_m_peak},
+                       "max_displacement_m_peak": p.max_displacement_m_peak,
+                       "platform_lever_ratio": p.lever_ratio},
             "identity": self.identity,
-            "speed": self.speed,
-            "subject_id": self.subject.id,
         }
         return self.announcement
 
@@ -255,9 +255,9 @@ class SimRig:
                     nd.command(command, rate)       # START counts from the next block
                     replies.append(nd.status_payload(self.sensors[nd.name].fault))
             t = self.rig_time_s
-        if self._can is not None:
-            for fid, payload in replies:
-                self._can.broadcast(format_frames(fid, np.array([t]), payload, len(payload)))
+            if self._can is not None:
+                for fid, payload in replies:
+                    self._can.broadcast(format_frames(fid, np.array([t]), payload, len(payload)))
 
     # -- rig time -------------------------------------------------------------------------------
     def _run(self) -> None:
@@ -268,12 +268,12 @@ class SimRig:
             nblocks = (due - self.sample) // BLOCK
             if nblocks <= 0:
                 wait = (self.sample + BLOCK - due) / rate
-                self._stop.wait(min(max(wait, 0.0005), 0.01))
+                self._stop.wait(min(max(wait, MIN_WAKE_S), 0.02))
                 continue
             if nblocks > MAX_BATCH_BLOCKS:
                 nblocks = MAX_BATCH_BLOCKS
                 behind_s = (due - self.sample) / rate
-                if behind_s > 0.5:                      # cannot keep up: rig time runs slower
+                if behind_s > 0.05:                     # cannot keep up: rig time runs slower
                     self.lag_s += behind_s
                     wall0, s0 = time.monotonic(), self.sample
             self._advance(nblocks)
@@ -294,14 +294,20 @@ class SimRig:
                     nd.last_status_s = t0
                     idle_status.append(nd.status_payload(self.sensors[nd.name].fault))
         outs = []
-        gain, vs = p.amp_gain_A_per_V, p.amp_saturation_v
+        gain, vs, lim = p.amp_gain_A_per_V, p.amp_saturation_v, p.max_displacement_m_peak
+        c2, c3 = p.amp_h2 / vs, p.amp_h3 / (vs * vs)
+        zero = np.zeros(BLOCK)
         for b in range(nblocks):
             with self._lock:
                 ctrl.check_watchdog((first + b * BLOCK) / self.fs)
                 v = ctrl.drive(BLOCK)
-            g = v + p.amp_h2 * v * v / vs - p.amp_h3 * v ** 3 / (vs * vs)
-            y = self.stepper.step(gain * np.clip(g, -vs, vs))
-            if np.max(np.abs(y[:, OUT_DISP])) > p.max_displacement_m_peak or "overtravel" in self.active:
+            if v is None:
+                i = zero
+            else:        # amplifier: distortion, then saturation, then transconductance
+                i = gain * np.clip(v * (1.0 + v * (c2 - c3 * v)), -vs, vs)
+            y = self.stepper.step(i)
+            d = y[:, OUT_DISP]
+            if d.max() > lim or -d.min() > lim or "overtravel" in self.active:
                 with self._lock:
                     ctrl.trip("overtravel")
             outs.append(y)
@@ -326,12 +332,13 @@ class SimRig:
                 recs.append(rec)
                 stamps.append(ts)
             self.sample = first + n
-        bus = self._can
-        if bus is None:
-            return
-        for fid, payload in idle_status:
-            bus.broadcast(format_frames(fid, np.array([t0]), payload, len(payload)))
-        if recs:
-            allrec = np.concatenate(recs)
-            order = np.argsort(np.concatenate(stamps), kind="stable")
-            bus.broadcast(allrec[order].tobytes())
+            # sent under the lock, so a STATUS answer to STOP can never overtake older frames
+            bus = self._can
+            if bus is None:
+                return
+            for fid, payload in idle_status:
+                bus.broadcast(format_frames(fid, np.array([t0]), payload, len(payload)))
+            if recs:
+                allrec = np.concatenate(recs)
+                order = np.argsort(np.concatenate(stamps), kind="stable")
+                bus.broadcast(allrec[order].tobytes())

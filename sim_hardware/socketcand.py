@@ -28,16 +28,45 @@ RECORD_BYTES = 64
 GRACE_AFTER_RAWMODE_S = 0.2   # python-can's handshake reads "< ok >" with one recv(256)
 
 
+_HEX = np.frombuffer(b"0123456789ABCDEF", dtype=np.uint8)
+_POW10 = 10 ** np.arange(18, dtype=np.int64)
+
+
+def _digits(values: np.ndarray, width: int) -> np.ndarray:
+    """(n, width) ASCII decimal digits of non-negative integers, zero-padded."""
+    p = _POW10[width - 1::-1] if width > 0 else _POW10[:0]
+    return ((values[:, None] // p[None, :]) % 10 + 48).astype(np.uint8)
+
+
 def format_frames(can_id: int, timestamps_s: np.ndarray, payloads: bytes, dlc: int = 8) -> bytes:
-    """socketcand ``< frame >`` records (64 bytes each) for consecutive ``dlc``-byte payloads."""
-    hexdata = payloads.hex().upper()
-    w = 2 * dlc
-    us = np.rint(np.asarray(timestamps_s) * 1e6).astype(np.int64)
-    out = []
-    for j, t in enumerate(us.tolist()):
-        rec = f"< frame {can_id:03X} {t // 1000000}.{t % 1000000:06d} {hexdata[w * j:w * j + w]} >"
-        out.append(rec.rjust(RECORD_BYTES))
-    return "".join(out).encode("ascii")
+    """socketcand ``< frame ID SECONDS.MICROS DATAHEX >`` records for consecutive ``dlc``-byte
+    payloads, each left-padded with spaces to 64 bytes (built with numpy, no loop per frame)."""
+    us = np.rint(np.atleast_1d(np.asarray(timestamps_s, dtype=float)) * 1e6).astype(np.int64)
+    n = us.size
+    data = np.frombuffer(payloads, dtype=np.uint8).reshape(n, dlc)
+    hexd = np.empty((n, 2 * dlc), dtype=np.uint8)
+    hexd[:, 0::2] = _HEX[data >> 4]
+    hexd[:, 1::2] = _HEX[data & 15]
+    secs, micros = us // 1_000_000, us % 1_000_000
+    width = np.maximum(1, np.floor(np.log10(np.maximum(secs, 1))).astype(np.int64) + 1)
+    out = np.full((n, RECORD_BYTES), ord(" "), dtype=np.uint8)
+    head = f"< frame {can_id:03X} ".encode("ascii")
+    for w in np.unique(width).tolist():          # one group per number of second digits
+        rows = np.nonzero(width == w)[0]
+        body = len(head) + w + 1 + 6 + 1 + 2 * dlc + 2
+        p = RECORD_BYTES - body
+        blk = out[rows]
+        blk[:, p:p + len(head)] = np.frombuffer(head, dtype=np.uint8)
+        p += len(head)
+        blk[:, p:p + w] = _digits(secs[rows], w)
+        p += w
+        blk[:, p] = ord(".")
+        blk[:, p + 1:p + 7] = _digits(micros[rows], 6)
+        p += 8
+        blk[:, p:p + 2 * dlc] = hexd[rows]
+        blk[:, p + 2 * dlc:p + 2 * dlc + 2] = np.frombuffer(b" >", dtype=np.uint8)
+        out[rows] = blk
+    return out.tobytes()
 
 
 class _Client:
