@@ -359,7 +359,7 @@ class SweepEngine:
         """Small drive at one frequency: noise, then two drives; see safety.evaluate_loop_check."""
         freqs = [s.frequency_hz for s in self.plan[self.first:]]
         f = loop_check_frequency(freqs, self.predict)
-        fit_s = max(self.opt.probe_fit_s, 10.0 / f)
+        fit_s = max(self.opt.probe_fit_s, 5.0 / f)
         self.freq = f
         feet, _h, _ = self._run_for(fit_s, "idle", collect=True)
         noise = fit_amplitude(feet, self.fs, f)
@@ -527,9 +527,14 @@ class SweepEngine:
         except Exception as exc:  # noqa: BLE001 - keep trying to verify
             abort_error = exc
         front0 = self._front_or_none()
-        self._emit_safe(R.Event(self.rig_time_s, "fault", cause, utc_now(), {"fault": self.fault_kind}))
+        self.fault_front_sample = front0
+        self._emit_safe(R.Event(self.rig_time_s, "fault", cause, utc_now(),
+                                {"fault": self.fault_kind, "front_sample": front0 if front0 is not None else -1}))
         verified, last_error, stream_ok = False, None, True
-        while time.monotonic() - t0 < self.opt.stop_timeout_wall_s:
+        quiet_since, observed = None, None
+        # long enough to see the controller's watchdog stop the drive if the line is dead
+        budget = max(self.opt.stop_timeout_wall_s, (self.opt.watchdog_s + 1.0) / self.opt.speed + 0.5)
+        while time.monotonic() - t0 < budget:
             try:
                 if not self.ex.output_on():
                     verified = True
@@ -541,7 +546,16 @@ class SweepEngine:
                 except Exception:  # noqa: BLE001
                     pass
             if stream_ok:
-                stream_ok = self._tail_block()
+                peak = self._tail_block()
+                stream_ok = peak is not None
+                # the controller does not confirm: watch the platform itself stop (its
+                # watchdog turns the drive off once the host falls silent)
+                if peak is not None and peak < self.quiet_m_s2:
+                    quiet_since = self.samples if quiet_since is None else quiet_since
+                    if observed is None and self.samples - quiet_since >= 0.2 * self.fs:
+                        observed = self._rig_elapsed(t0, front0) - 0.2
+                else:
+                    quiet_since = None
             else:
                 time.sleep(0.002)
         took = self._rig_elapsed(t0, front0)
@@ -551,26 +565,37 @@ class SweepEngine:
                        f"fault was detected", drive_off_s=took, verified=True,
                        abort_error=str(abort_error or ""))
         else:
+            seen = (f"; the feet signal went quiet {observed:.2f} s rig time after the fault "
+                    "(controller watchdog)" if observed is not None else
+                    "; the platform was NOT seen to stop")
             event("abort", f"DRIVE OFF NOT VERIFIED: the exciter controller does not answer "
-                       f"({last_error or abort_error}). Press the E-stop and check the rig!",
-                       drive_off_s=took, verified=False)
+                  f"({last_error or abort_error}){seen}. Press the E-stop and check the rig!",
+                  drive_off_s=took, verified=False,
+                  observed_off_s=observed if observed is not None else -1.0)
         # a little raw data after the stop, so the recording shows the ramp-down
         if stream_ok:
             t_end = self.samples + int(0.3 * self.fs)
-            while stream_ok and self.samples < t_end and time.monotonic() - t0 < self.opt.stop_timeout_wall_s:
-                stream_ok = self._tail_block()
+            while stream_ok and self.samples < t_end and \
+                    time.monotonic() - t0 < budget + 1.0:
+                stream_ok = self._tail_block() is not None
 
-    def _tail_block(self) -> bool:
-        """Read one short block after a fault (no safety checks, no heartbeat); False if the
-        stream is gone."""
+    @property
+    def quiet_m_s2(self) -> float:
+        """Feet peak below which the platform counts as stopped: 5 % of the first target."""
+        return 0.05 * self.plan[self.first].level_m_s2_peak
+
+    def _tail_block(self) -> float | None:
+        """Read one short block after a fault (no safety checks, no heartbeat); returns the
+        block's feet peak (m/s²), None if the stream is gone."""
         try:
             blk = self.acq.read_block(max(1, self.n_block // 2), timeout_s=0.2)
         except Exception:  # noqa: BLE001 - the stream may be the fault
-            return False
+            return None
         self.samples = blk.first_sample + len(blk.feet_m_s2)
         self._emit_safe(R.RawBlock(blk.first_sample, self.fs, np.asarray(blk.feet_m_s2, float),
                                    np.asarray(blk.head_m_s2, float), 0.0, 0.0, int(blk.lost_samples)))
-        return True
+        x = np.asarray(blk.feet_m_s2, float)
+        return float(np.nanmax(np.abs(x))) if np.isfinite(x).any() else 0.0
 
     def _finish(self) -> R.SessionEnded:
         try:

@@ -104,14 +104,14 @@ class GainMemory:
 
     def probe_fraction(self, frequency_hz: float) -> float:
         """Fraction of the predicted drive to start a step at (approach from below, then one
-        update to the target): 0.5 within 0.2 octave of a converged step, else 0.25. The rig's
-        drive per m/s² changes by up to ~4x between frequencies 0.7 octave apart (the body's
-        resonance loads the platform), so a far jump starts low enough to stay below the
-        target even then."""
+        update to the target): 0.5 within 0.2 octave of a converged step, 0.25 within 0.5
+        octave, else 0.1. On the simulated rig the drive per m/s² changes by up to ~5x between
+        frequencies an octave apart (the body's resonance loads the platform), so a far jump
+        starts low enough to stay below the target even then."""
         if not self.points:
-            return 0.25
+            return 0.1
         near = min(abs(math.log2(frequency_hz / f)) for f in self.points)
-        return 0.5 if near <= 0.2 else 0.25
+        return 0.5 if near <= 0.2 else 0.25 if near <= 0.5 else 0.1
 
     def predict_low(self, frequency_hz: float) -> float | None:
         """The lower of the nearest point's gain and :meth:`predict` (V per m/s² peak): the

@@ -331,7 +331,12 @@ def _run(opt, inp, cfg, speed, exposure_before, warning, out, sim) -> int:
     from daq import open_rig
     from sinks.console import ConsoleSink, print_recording_path
     from sinks.hdf5 import HDF5Sink
-    rig = open_rig(cfg)
+    from daq.errors import DaqError
+    try:
+        rig = open_rig(cfg)            # identifies the exciter; output off; nothing moves
+    except DaqError as exc:
+        print(f"wbv: rig fault: {exc} (nothing moved, no recording)", file=sys.stderr, flush=True)
+        return EXIT_ABORTED
     try:
         opt.out_dir.mkdir(parents=True, exist_ok=True)
         path = _recording_path(opt.out_dir, inp.subject.id)
