@@ -6,7 +6,8 @@ from daq.acquisition import Acquisition, Block
 from daq.config import ExciterConfig, Limits, NodeConfig, RigConfig, RigConfigError, load_rig_config
 from daq.errors import (DaqError, DeviceError, DeviceFault, DeviceTimeout, ProtocolError, SensorClipping,
                         SensorFault, StreamLost)
-from daq.exciter import BACKENDS, ExciterController, ExciterStatus, SerialExciter, open_exciter, register_backend
+from daq.exciter import BACKENDS, ExciterController, ExciterStatus, open_exciter, register_backend
+from daq.serial_exciter import SerialExciter
 from daq.rig import Rig, open_rig
 
 __all__ = [

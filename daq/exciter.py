@@ -1,6 +1,6 @@
 """The exciter-controller driver: a small abstract base in python-can's shape (the base does the
-command set on top of two line primitives; transports are backends registered by name) and the
-serial backend (pyserial URL: a device path, ``loop://``, a pty path, ``socket://...``).
+command set on top of line primitives; transports are backends registered by name). The serial
+backend (pyserial URL: a device path, ``loop://``, a pty path) is :mod:`daq.serial_exciter`.
 
 Every request line gets exactly one reply line (see :mod:`daq.exciter_protocol`): ``OK``, a value,
 or ``ERR <code>,"<text>"`` (-> :class:`DeviceError`). No reply within the timeout ->
@@ -11,24 +11,19 @@ A reply that does not parse -> :class:`ProtocolError`. Units: Hz, V peak, V/s, s
 from __future__ import annotations
 
 import abc
+import importlib
 import math
 import threading
 import time
 from dataclasses import dataclass
 from typing import Callable
 
-import serial
-
-try:
-    from termios import error as _TermiosError   # tcflush on a pty whose device side is gone
-except ImportError:  # pragma: no cover - not POSIX
-    _TermiosError = OSError
 
 from daq import exciter_protocol as P
 from daq.errors import DaqError, DeviceError, DeviceFault, DeviceTimeout, ProtocolError
 
-BACKENDS: dict[str, type["ExciterController"]] = {}
-_PORT_ERRORS = (serial.SerialException, OSError, _TermiosError)
+#: backends by name: a class, or "module:Class" imported on first use (python-can's way)
+BACKENDS: dict[str, "type[ExciterController] | str"] = {"serial": "daq.serial_exciter:SerialExciter"}
 RESYNC_TIMEOUTS = 4   # resynchronising after a timeout may take this many reply timeouts
 
 
@@ -48,6 +43,9 @@ def open_exciter(url: str, backend: str = "serial", **kwargs) -> "ExciterControl
         cls = BACKENDS[backend]
     except KeyError:
         raise ValueError(f"unknown exciter backend {backend!r} (known: {', '.join(sorted(BACKENDS))})") from None
+    if isinstance(cls, str):
+        module, _, name = cls.partition(":")
+        cls = BACKENDS[backend] = getattr(importlib.import_module(module), name)
     return cls(url, **kwargs)
 
 
@@ -311,59 +309,3 @@ def _in_range(what: str, value: float, lo: float, hi: float) -> float:
     if not math.isfinite(value) or not (lo <= value <= hi):
         raise ValueError(f"{what} must be within {lo:g}..{hi:g} (got {value})")
     return value
-
-
-@register_backend("serial")
-class SerialExciter(ExciterController):
-    """Over pyserial: ``url`` is anything ``serial.serial_for_url`` opens (115200 8N1).
-
-    ``connection`` replaces the pyserial port with an object of the same shape (write,
-    read_until, reset_input_buffer, close, timeout), e.g. :class:`daq.testing.ScriptedConnection`.
-    """
-
-    def __init__(self, url: str | None = None, *, timeout_s: float = 0.5, write_timeout_s: float = 1.0,
-                 name: str = "exciter", connection=None):
-        super().__init__(name=name, timeout_s=timeout_s)
-        if connection is None:
-            try:
-                connection = serial.serial_for_url(url, baudrate=P.BAUDRATE, timeout=timeout_s,
-                                                   write_timeout=write_timeout_s)
-            except (serial.SerialException, OSError, ValueError) as exc:
-                raise DeviceTimeout(name, f"cannot open {url!r}: {exc}") from exc
-        self.url = url
-        self._port = connection
-
-    def _send_line(self, line: str) -> None:
-        try:
-            self._port.write(line.encode("ascii") + P.LINE_END)
-        except _PORT_ERRORS as exc:
-            raise DeviceTimeout(self.name, f"write of {line!r} failed (device gone?): {exc}") from exc
-
-    def _recv_line(self, timeout_s: float) -> str | None:
-        try:
-            if self._port.timeout != timeout_s:
-                self._port.timeout = timeout_s
-            raw = self._port.read_until(P.LINE_END, P.MAX_LINE_BYTES + 2)
-        except _PORT_ERRORS as exc:
-            raise DeviceTimeout(self.name, f"read failed (device gone?): {exc}") from exc
-        if not raw.endswith(P.LINE_END):
-            if len(raw) >= P.MAX_LINE_BYTES + 2:
-                self._discard_input()
-                raise ProtocolError(self.name, f"reply longer than {P.MAX_LINE_BYTES} bytes: {raw[:40]!r}...")
-            return None
-        try:
-            return raw[:-1].decode("ascii").rstrip("\r")
-        except UnicodeDecodeError:
-            raise ProtocolError(self.name, f"reply is not ASCII: {raw!r}") from None
-
-    def _discard_input(self) -> None:
-        try:
-            self._port.reset_input_buffer()
-        except _PORT_ERRORS as exc:
-            raise DeviceTimeout(self.name, f"connection lost: {exc}") from exc
-
-    def _close(self) -> None:
-        try:
-            self._port.close()
-        except _PORT_ERRORS:
-            pass

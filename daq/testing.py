@@ -116,7 +116,7 @@ def expected_protocol(script, cls=None, **kwargs):
     Yields a controller (default :class:`daq.exciter.SerialExciter`) on a ScriptedConnection and
     asserts at exit that the whole script was played."""
     if cls is None:
-        from daq.exciter import SerialExciter as cls  # noqa: PLC0415
+        from daq.serial_exciter import SerialExciter as cls  # noqa: PLC0415
     conn = ScriptedConnection(script)
     kwargs.setdefault("timeout_s", 0.05)
     dev = cls("scripted://", connection=conn, **kwargs)

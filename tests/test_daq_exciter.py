@@ -6,7 +6,8 @@ import serial
 
 from daq import DaqError, DeviceError, DeviceFault, DeviceTimeout, ExciterStatus, ProtocolError, open_exciter
 from daq import exciter_protocol as P
-from daq.exciter import BACKENDS, SerialExciter
+from daq.exciter import BACKENDS
+from daq.serial_exciter import SerialExciter
 from daq.testing import SILENT, WRITE_FAILS, Delayed, Late, ScriptedConnection, expected_protocol
 
 IDN = b"wbvlab,EXC-1,0042,1.0\n"
