@@ -240,8 +240,9 @@ class Acquisition:
                 fid, payload = self._status_q.popleft()
                 role, msg = self._status_msg[fid]
                 st = msg.decode(payload, decode_choices=False)
-                if st["state"] == F.STATE_FAULT:
-                    raise SensorFault(role, f"node status FAULT: {F.STATUS_ERRORS.get(st['error'], st['error'])}")
+                if st["state"] == F.STATE_FAULT or st["error"] == 3:
+                    raise SensorFault(role, f"node status {'FAULT' if st['state'] == F.STATE_FAULT else 'error'}: "
+                                            f"{F.STATUS_ERRORS.get(st['error'], st['error'])}")
             feet, head = self._streams["feet"], self._streams["head"]
             limit = self.stream_timeout_s * self.sample_rate_hz
             for a, b in ((feet, head), (head, feet)):
