@@ -127,3 +127,48 @@ def sine_fit(x: np.ndarray, freq_hz: float, fs_hz: float) -> complex:
     X = np.stack([np.cos(w * t), np.sin(w * t), np.ones_like(t)], axis=1)
     a, b, _ = np.linalg.lstsq(X, x, rcond=None)[0]
     return complex(a, -b)
+
+
+# -- tests of the client's own pieces and of the sim's pure parts (no transport) ---------------
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+
+import pytest  # noqa: E402
+
+
+def test_sine_fit_recovers_a_known_phasor_over_whole_cycles():
+    fs, f = 1000.0, 7.0
+    t = np.arange(2000) / fs
+    x = 1.7 * np.cos(2 * np.pi * f * t + 0.4) + 0.3 + 0.01 * np.sin(2 * np.pi * 0.2 * t)
+    z = sine_fit(x, f, fs)
+    assert abs(abs(z) - 1.7) < 2e-3
+    assert abs(np.angle(z) - 0.4) < 2e-3
+
+
+def test_fault_spec_parsing_and_refusals():
+    from sim_hardware import FAULTS, FaultSpecError, parse_fault
+
+    s = parse_fault("can_loss@12.5:rate=0.02,node=head")
+    assert (s.name, s.at_s, s.params) == ("can_loss", 12.5, {"rate": 0.02, "node": "head"})
+    assert parse_fault("estop").at_s == 0.0
+    assert parse_fault("clipping:node=head").params == {"node": "head", "range_m_s2": 1.0}
+    assert set(FAULTS) >= {"serial_silence", "garbled", "can_loss", "node_stop", "stuck",
+                           "clipping", "estop", "overtravel"}
+    for bad, word in (("nope", "unknown fault"), ("estop@x", "seconds"), ("can_loss:rate=2", "rate"),
+                      ("stuck:node=knee", "node"), ("estop:foo=1", "unknown parameter"),
+                      ("can_loss:rate", "PARAM=VALUE"), ("estop@-1", ">= 0")):
+        with pytest.raises(FaultSpecError) as ei:
+            parse_fault(bad)
+        assert word in str(ei.value) and "\n" not in str(ei.value)
+
+
+@pytest.mark.timeout(60)
+def test_cli_bad_input_is_one_line_exit_2_and_no_announcement():
+    for args in (["--fault", "bogus@3"], ["--subject", "/nonexistent/subject.toml"],
+                 ["--speed", "-1"]):
+        p = subprocess.run([sys.executable, "-m", "wbvcli", "sim-rig", *args], capture_output=True,
+                           text=True, timeout=50)
+        assert p.returncode == 2, (args, p.stderr)
+        assert p.stdout == ""
+        lines = p.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("wbv: error: "), p.stderr
