@@ -67,6 +67,10 @@ def _quiet_socketcand() -> None:
 class Acquisition:
     """Time-aligned blocks of feet and head acceleration (m/s²) from a python-can bus.
 
+    One consumer thread calls read_block/newest_sample (not thread-safe among themselves);
+    frames queue up between calls, so read continuously while streaming (about 13 k frames
+    per second at 20x real time pile up otherwise).
+
     ``bus_kwargs`` go to ``can.Bus`` as they are (interface, channel, bitrate, ...); ``nodes``
     maps role ("feet", "head") to :class:`daq.config.NodeConfig`; ``sample_rate_hz`` is the
     shared sample clock. ``stuck_samples`` defaults to 0.2 s of samples.

@@ -56,7 +56,10 @@ class NodeStream:
             raise SensorFault(self.role, "sensor_fault bit set in its frames")
         if raise_clipping and d.clipping.any():
             raise SensorClipping(self.role)
-        self._check_stuck(d.raw.reshape(-1), stuck_samples)
+        if d.clipping.any():  # a saturated sensor repeats its range value: that is not "stuck"
+            self.last_raw, self.run = None, 0
+        else:
+            self._check_stuck(d.raw.reshape(-1), stuck_samples)
         fr = F.unwrap_seq(d.seq, self.prev_frame)
         self.prev_frame = int(fr[-1])
         uniq, first = np.unique(fr, return_index=True)
