@@ -75,12 +75,14 @@ class Nodes:
     def read(self, n_samples: int, timeout_s: float = 10.0, keep_msgs: bool = False):
         """Collect until both nodes have n_samples samples (from their sample 0 on).
 
-        Returns {node: {"samples": float array (NaN where frames lost), "frames": count,
-        "seq": list, "clipping": bool array per frame, "fault": ...}}.
+        Returns {node: {"a": m/s² per sample (NaN where frames lost), "got"/"clip"/"fault"/"t":
+        per frame (received, clipping bit, sensor_fault bit, timestamp s), "frames": count}}.
+        ``timeout_s`` is wall time; a node that stops leaves its tail NaN.
         """
         nf = -(-n_samples // 3)
         out = {n: {"a": np.full(nf * 3, np.nan), "got": np.zeros(nf, bool), "clip": np.zeros(nf, bool),
-                   "fault": np.zeros(nf, bool), "last": -1, "frames": 0, "wrap": 0, "prev": -1}
+                   "fault": np.zeros(nf, bool), "t": np.full(nf, np.nan), "last": -1, "frames": 0,
+                   "wrap": 0, "prev": -1}
                for n in self.ids}
         others = []
         deadline = time.monotonic() + timeout_s
@@ -107,6 +109,7 @@ class Nodes:
                 continue
             o["a"][3 * j:3 * j + 3] = [d["a0"], d["a1"], d["a2"]]
             o["got"][j] = True
+            o["t"][j] = msg.timestamp          # socketcand timestamp: rig time of a0
             o["clip"][j] = bool(d["clipping"])
             o["fault"][j] = bool(d["sensor_fault"])
             o["last"] = max(o["last"], j)
