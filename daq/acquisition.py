@@ -116,7 +116,7 @@ class Acquisition:
         self._thread = threading.Thread(target=self._reader, name="daq-can-reader", daemon=True)
         self._thread.start()
 
-    # --- receive thread: sort frames by id, nothing else ------------------------------------
+    # --- receive thread: queue the nodes' frames, nothing else ------------------------------
     def _reader(self) -> None:
         recv, accel, status, stop = self._bus.recv, self._accel_ids, self._status_msg, self._stop_evt
         bad, append = self._bad_frames, self._rx.append
@@ -130,7 +130,7 @@ class Acquisition:
                         append((msg.arbitration_id, msg.data))
                     else:  # wrong length or an extended id that happens to match: not ours
                         bad[msg.arbitration_id] = bad.get(msg.arbitration_id, 0) + 1
-                elif msg.arbitration_id in status:
+                elif msg.arbitration_id in status and len(msg.data) == 4 and not msg.is_extended_id:
                     self._status_q.append((msg.arbitration_id, bytes(msg.data)))
         except Exception as exc:  # noqa: BLE001 - handed to the consumer as StreamLost
             self._reader_error = exc
