@@ -18,6 +18,7 @@ and a sink closed without a session leaves no file.
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -44,9 +45,7 @@ class HDF5Sink:
 
     def __init__(self, path: str | Path, *, raw_flush_s: float = 0.5, chunk_samples: int = 8192):
         self.path = Path(path)
-        if self.path.exists():
-            raise RecordingExistsError(
-                f"{self.path}: file exists; a recording is never overwritten (choose another name)")
+        self._refuse_existing()
         self.raw_flush_s = float(raw_flush_s)
         self.chunk_samples = int(chunk_samples)
         self._f: h5py.File | None = None
@@ -191,24 +190,35 @@ class HDF5Sink:
 
     # -- creating the file ----------------------------------------------------------------------
     def _open(self, s: SessionStarted) -> None:
-        if self.path.exists():
-            raise RecordingExistsError(
-                f"{self.path}: file exists; a recording is never overwritten (choose another name)")
+        """Create the file under a temporary name, lay it out, switch to SWMR, flush, then give
+        it its name (a hard link, which refuses to replace a file that appeared meanwhile). A
+        kill before that leaves only ``<name>.partial``, never a half-made ``<name>``."""
+        self._refuse_existing()
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            f = h5py.File(self.path, "x", libver="latest")
-        except FileExistsError as exc:
-            raise RecordingExistsError(f"{self.path}: file exists; a recording is never "
-                                       "overwritten (choose another name)") from exc
+        tmp = self.path.with_name(self.path.name + ".partial")
+        tmp.unlink(missing_ok=True)       # a leftover of a writer killed while creating
+        f = h5py.File(tmp, "x", libver="latest")
         try:
             self._create_layout(f, s)
             f.swmr_mode = True
+            f.flush()
+            try:
+                os.link(tmp, self.path)
+            except FileExistsError:
+                self._refuse_existing()
+                raise
         except BaseException:
             f.close()
-            self.path.unlink(missing_ok=True)   # never leave a half-made, unusable file
+            tmp.unlink(missing_ok=True)
             raise
+        tmp.unlink()
         self._f = f
         self._flush_at = max(1, int(round(self.raw_flush_s * s.sample_rate_hz)))
+
+    def _refuse_existing(self) -> None:
+        if self.path.exists():
+            raise RecordingExistsError(
+                f"{self.path}: file exists; a recording is never overwritten (choose another name)")
 
     def _create_layout(self, f: h5py.File, s: SessionStarted) -> None:
         a = f.attrs

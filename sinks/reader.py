@@ -12,9 +12,13 @@ shortest, and table rows with ``seq == 0`` are ignored (see :mod:`sinks.layout`)
 """
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import dataclasses
 import datetime as _dt
 import json
+import os
+import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -121,18 +125,76 @@ class Recording:
 
 
 def open_h5(path: str | Path) -> h5py.File:
-    """Open read-only; a file still (or last) open for SWMR writing is opened with swmr=True."""
+    """Open read-only. A file still (or last) open for SWMR writing, which plain read-only
+    refuses, is opened with SWMR read, after checking it is not truncated (HDF5's SWMR reader
+    skips that check and then retries damaged metadata for minutes)."""
     p = Path(path)
     if not p.is_file():
         raise RecordingError(f"{p}: no such recording file")
     try:
         return h5py.File(p, "r")
-    except OSError as first:
-        try:
-            return h5py.File(p, "r", swmr=True)
-        except OSError:
-            reason = str(first).splitlines()[0] if str(first) else type(first).__name__
+    except OSError as exc:
+        reason = _first_line(exc)
+        if "already open for write" not in str(exc):
             raise RecordingError(f"{p}: not a readable HDF5 file ({reason})") from None
+    _refuse_truncated(p)
+    try:
+        return _open_swmr(p)
+    except OSError as exc:
+        raise RecordingError(f"{p}: not a readable HDF5 file ({_first_line(exc)})") from None
+
+
+def _first_line(exc: BaseException) -> str:
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+
+def _refuse_truncated(p: Path, attempts: int = 5) -> None:
+    """RecordingError if the file is shorter than the end-of-file its superblock (v2/v3, the
+    only ones SWMR writes) records; retried briefly, as a live writer may be extending it."""
+    for attempt in range(attempts):
+        with open(p, "rb") as fh:
+            head = fh.read(64)
+            size = os.fstat(fh.fileno()).st_size
+        if head[:8] != b"\x89HDF\r\n\x1a\n" or head[8] not in (2, 3):
+            return                                  # other layouts: left to HDF5 itself
+        o = head[9]
+        stored_eof = int.from_bytes(head[12 + 2 * o:12 + 3 * o], "little")
+        if size >= stored_eof:
+            return
+        time.sleep(0.02 * (attempt + 1))
+    raise RecordingError(f"{p}: truncated file ({size} of {stored_eof} bytes); an incomplete "
+                         "copy? copy it again from the original")
+
+
+_READ_ATTEMPTS = 16         # SWMR metadata read attempts (HDF5's default 100 waits for minutes)
+
+
+def _open_swmr(p: Path) -> h5py.File:
+    fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    _limit_read_attempts(fapl)
+    fid = h5py.h5f.open(os.fsencode(p), h5py.h5f.ACC_RDONLY | h5py.h5f.ACC_SWMR_READ, fapl=fapl)
+    return h5py.File(fid)
+
+
+def _limit_read_attempts(fapl: Any) -> None:
+    """H5Pset_metadata_read_attempts through ctypes on h5py's own libhdf5 (h5py does not
+    expose it); silently skipped where that library cannot be found."""
+    global _set_attempts
+    if _set_attempts is None:
+        _set_attempts = False
+        try:
+            libs = Path(h5py.__file__).resolve().parent.parent / "h5py.libs"
+            cands = sorted(libs.glob("libhdf5-*.so*")) or [ctypes.util.find_library("hdf5")]
+            fn = ctypes.CDLL(str(cands[0])).H5Pset_metadata_read_attempts
+            fn.argtypes, fn.restype = [ctypes.c_int64, ctypes.c_uint], ctypes.c_int
+            _set_attempts = fn
+        except (OSError, AttributeError, IndexError, TypeError):
+            pass
+    if _set_attempts:
+        _set_attempts(fapl.id, _READ_ATTEMPTS)
+
+
+_set_attempts: Any = None
 
 
 def _json(f: h5py.File, name: str, default: Any) -> Any:
@@ -286,25 +348,31 @@ def exposures_today(out_dir: str | Path, subject_id: str,
     day = date_utc if isinstance(date_utc, _dt.date) else _dt.date.fromisoformat(str(date_utc)[:10])
     if isinstance(day, _dt.datetime):
         day = day.astimezone(_dt.timezone.utc).date() if day.tzinfo else day.date()
-    found: list[tuple[str, ExposureSummary]] = []
+    found: list[tuple[Any, ExposureSummary]] = []
     for p in sorted(Path(out_dir).glob("*.h5")):
         try:
             rec = read_recording(p)
         except Exception as exc:  # noqa: BLE001 - a bad file must not stop the scan
-            warnings.warn(f"skipping {p}: {exc}", stacklevel=2)
+            warnings.warn(f"skipping {exc}", stacklevel=2)
             continue
         if rec.subject_id != subject_id or _utc_day(rec.started_utc) != day:
             continue
         if not rec.exposure:
             warnings.warn(f"{p}: no exposure figures recorded; not counted", stacklevel=2)
             continue
-        found.append((rec.started_utc, rec.exposure[-1]))
+        found.append((_utc_time(rec.started_utc), rec.exposure[-1]))
     return [ex for _, ex in sorted(found, key=lambda item: item[0])]
 
 
-def _utc_day(iso: str) -> _dt.date | None:
+def _utc_time(iso: str) -> _dt.datetime | None:
+    """An ISO 8601 time as an aware UTC datetime (naive times are taken as UTC)."""
     try:
         t = _dt.datetime.fromisoformat(iso.replace("Z", "+00:00"))
     except ValueError:
         return None
-    return t.astimezone(_dt.timezone.utc).date() if t.tzinfo else t.date()
+    return t.astimezone(_dt.timezone.utc) if t.tzinfo else t.replace(tzinfo=_dt.timezone.utc)
+
+
+def _utc_day(iso: str) -> _dt.date | None:
+    t = _utc_time(iso)
+    return t.date() if t else None

@@ -1,0 +1,279 @@
+"""HDF5 recording: round trip of every field, status transitions, refusals, damaged files,
+replay order, resume helpers, and the day's exposure scan."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import warnings
+
+import h5py
+import numpy as np
+import pytest
+
+from protocols.records import (Event, ExposureSummary, RawBlock, SessionEnded, SessionStarted,
+                               StepResult)
+from sinks.hdf5 import HDF5Sink, RecordingExistsError
+from sinks.reader import (RecordingError, completed_steps, exposures_today, next_step_index,
+                          read_recording, records)
+from sinks.synthetic import synthetic_session
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def write(path, recs, close=True):
+    sink = HDF5Sink(path)
+    for r in recs:
+        sink.handle(r)
+    if close:
+        sink.close()
+    return sink
+
+
+def same(a, b):
+    """Field-by-field equality of two records; arrays equal with NaN at the same places."""
+    assert type(a) is type(b)
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            np.testing.assert_array_equal(x, y)           # treats NaN == NaN
+        elif isinstance(x, float) and math.isnan(x):
+            assert isinstance(y, float) and math.isnan(y), f.name
+        elif isinstance(x, tuple):
+            assert tuple(x) == tuple(y), f.name
+        else:
+            assert x == y, (type(a).__name__, f.name, x, y)
+
+
+def test_round_trip_every_field(tmp_path):
+    orig = list(synthetic_session(7, status="completed"))
+    path = tmp_path / "sub" / "dir" / "rec.h5"               # parent folders are created
+    write(path, orig)
+    rec = read_recording(path, load_raw=True)
+    start = orig[0]
+    same(rec.session_started(), start)
+    a = rec.attributes
+    assert a["format"] == "wbvlab.recording" and a["format_version"] == 1
+    assert rec.status == a["status"] == "completed" and not rec.interrupted
+    for name in ("subject_id", "protocol_name", "started_utc", "software_version"):
+        assert a[name] == getattr(start, name)
+    steps = [r for r in orig if isinstance(r, StepResult)]
+    assert len(rec.steps) == len(steps) == a["steps_completed"]
+    for got, want in zip(rec.step_results(), steps):
+        same(got, want)
+    assert [e for e in orig if isinstance(e, Event)] == rec.events
+    assert [e for e in orig if isinstance(e, ExposureSummary)] == rec.exposure
+    same(rec.end, orig[-1])
+    blocks = [r for r in orig if isinstance(r, RawBlock)]
+    feet = np.concatenate([b.feet_m_s2 for b in blocks])
+    np.testing.assert_array_equal(rec.feet_m_s2, feet)
+    np.testing.assert_array_equal(rec.head_m_s2, np.concatenate([b.head_m_s2 for b in blocks]))
+    assert np.isnan(rec.feet_m_s2).sum() == sum(b.lost_samples for b in blocks) > 0
+    np.testing.assert_allclose(rec.drive_v_peak,
+                               np.concatenate([np.full(b.feet_m_s2.size, b.drive_v_peak) for b in blocks]),
+                               rtol=1e-6)
+    assert rec.n_samples == feet.size and rec.sample_rate_hz == 1000.0
+    np.testing.assert_array_equal(rec.sample_index(), np.arange(feet.size))
+    # a step's measurement window comes back from the raw data
+    s = steps[3]
+    f_win, h_win = rec.raw_window(s.first_sample, s.last_sample)
+    np.testing.assert_array_equal(f_win, feet[s.first_sample:s.last_sample + 1])
+    assert rec.model_parameters == start.model_parameters and rec.sim_truth == start.sim_truth
+
+
+def test_layout_readable_with_plain_h5py(tmp_path):
+    """The names docs/recording-format.md promises, read with h5py only."""
+    path = tmp_path / "rec.h5"
+    orig = list(synthetic_session(4))
+    write(path, orig)
+    with h5py.File(path, "r") as f:
+        assert f.attrs["status"].decode() == "completed"
+        for ds in ("raw/feet", "raw/head"):
+            assert f[ds].attrs["units"] == "m/s^2" and f[ds].attrs["sample_rate_hz"] == 1000.0
+            assert f[ds].dtype == np.float64
+        assert f["raw"].attrs["first_sample"] == 0
+        need = {"frequency_hz", "feet_m_s2_peak", "head_m_s2_peak", "transmissibility",
+                "phase_deg", "predicted_transmissibility", "drive_v_peak", "level_updates",
+                "settle_s", "measure_s", "snr_db", "first_sample", "last_sample"}
+        assert need <= set(f["steps"].dtype.names)
+        assert f["steps"]["frequency_hz"][2] == orig[0].plan[2]["frequency_hz"]
+        assert {"rig_time_s", "kind", "message", "wall_utc", "data_json"} <= set(f["events"].dtype.names)
+        assert f["subject/source"][()].decode() == orig[0].subject_source
+        assert f["protocol/source"][()].decode() == orig[0].protocol_source
+        assert f["rig/source"][()].decode() == orig[0].rig_source
+        assert json.loads(f["subject/model/parameters_json"][()]) == orig[0].model_parameters
+        np.testing.assert_array_equal(f["subject/model/K_N_per_m"][:], [1.0e4, 2.5e4])
+        assert f["subject/model/masses_kg/H"][()] == 5.1
+        np.testing.assert_array_equal(f["plan/frequency_hz"][:],
+                                      [s["frequency_hz"] for s in orig[0].plan])
+        assert len(f["exposure"]) == 4 and f["exposure"]["a8_today_m_s2"][-1] > 0
+
+
+@pytest.mark.parametrize("status", ["completed", "aborted", "failed"])
+def test_status_transitions(tmp_path, status):
+    path = tmp_path / "rec.h5"
+    recs = list(synthetic_session(3, status=status))
+    sink = write(path, recs[:-1], close=False)
+    assert read_recording(path).status == "running"          # live file, seen by a reader
+    assert read_recording(path).interrupted
+    sink.handle(recs[-1])
+    rec = read_recording(path)                                 # ended, writer not yet closed
+    assert rec.status == status and rec.attributes["end_reason"] == f"synthetic {status}"
+    sink.close()
+    rec = read_recording(path)
+    assert rec.status == status and rec.attributes["ended_utc"] == "2026-12-14T14:10:00Z"
+    assert rec.end.status == status and not rec.interrupted
+
+
+def test_close_without_session_ended_is_failed(tmp_path):
+    path = tmp_path / "rec.h5"
+    write(path, list(synthetic_session(2, status=""))[:-3])
+    rec = read_recording(path)
+    assert rec.status == "failed" and rec.end is None and len(rec.steps) == 1
+    assert "closed before the session ended" in rec.attributes["end_reason"]
+
+
+def test_long_reason_truncated_in_attribute_kept_in_end_row(tmp_path):
+    path = tmp_path / "rec.h5"
+    recs = list(synthetic_session(1))
+    reason = "é" * 400
+    recs[-1] = dataclasses.replace(recs[-1], status="aborted", reason=reason)
+    write(path, recs)
+    rec = read_recording(path)
+    assert rec.end.reason == reason
+    assert reason.startswith(rec.attributes["end_reason"]) and len(rec.attributes["end_reason"]) == 128
+
+
+def test_refuses_to_overwrite(tmp_path):
+    path = tmp_path / "rec.h5"
+    path.write_bytes(b"precious")
+    with pytest.raises(RecordingExistsError) as err:
+        HDF5Sink(path)
+    assert err.type.user_error and "exists" in str(err.value) and "\n" not in str(err.value)
+    assert path.read_bytes() == b"precious"
+    # appearing between construction and SessionStarted: still refused, still untouched
+    other = tmp_path / "late.h5"
+    sink = HDF5Sink(other)
+    other.write_bytes(b"late")
+    with pytest.raises(RecordingExistsError):
+        sink.handle(next(iter(synthetic_session(1))))
+    assert other.read_bytes() == b"late" and not list(tmp_path.glob("*.partial"))
+
+
+def test_no_session_no_file(tmp_path):
+    path = tmp_path / "rec.h5"
+    sink = HDF5Sink(path)
+    sink.handle(Event(0.0, "fault", "rig not found"))
+    sink.close()
+    assert not path.exists() and not list(tmp_path.iterdir())
+
+
+def test_records_before_session_started_are_kept(tmp_path):
+    path = tmp_path / "rec.h5"
+    recs = list(synthetic_session(2))
+    early = Event(0.0, "warning", "early event")
+    write(path, [early] + recs)
+    assert read_recording(path).events[0] == early
+
+
+@pytest.mark.parametrize("content", [b"", b"not hdf5 at all\n" * 100,
+                                     b"\x89HDF\r\n\x1a\n" + b"\x00" * 500])
+def test_garbage_files(tmp_path, content):
+    path = tmp_path / "junk.h5"
+    path.write_bytes(content)
+    with pytest.raises(RecordingError) as err:
+        read_recording(path)
+    assert err.type.user_error and str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_other_hdf5_and_newer_version(tmp_path):
+    other = tmp_path / "other.h5"
+    with h5py.File(other, "w") as f:
+        f["x"] = [1, 2, 3]
+    with pytest.raises(RecordingError, match="not a wbvlab recording"):
+        read_recording(other)
+    newer = tmp_path / "newer.h5"
+    write(newer, synthetic_session(1))
+    with h5py.File(newer, "r+") as f:
+        f.attrs["format_version"] = 2
+    with pytest.raises(RecordingError, match="newer"):
+        read_recording(newer)
+    with pytest.raises(RecordingError, match="no such"):
+        read_recording(tmp_path / "missing.h5")
+
+
+def test_truncated_recording_is_a_recording_error(tmp_path):
+    path = tmp_path / "rec.h5"
+    write(path, synthetic_session(3))
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 3])
+    with pytest.raises(RecordingError):
+        read_recording(path)
+
+
+def test_records_replay_equals_original_sequence(tmp_path):
+    path = tmp_path / "rec.h5"
+    orig = [Event(0.0, "start", "begin")] + list(synthetic_session(5, status="aborted"))
+    orig.insert(1, orig.pop(0))                    # SessionStarted first, then the early event
+    write(path, orig)
+    back = list(records(path))
+    assert len(back) == len(orig)
+    for a, b in zip(orig, back):
+        same(a, b)
+    # a replay through a second HDF5Sink gives an identical recording
+    copy = tmp_path / "copy.h5"
+    write(copy, records(path))
+    for a, b in zip(orig, records(copy)):
+        same(a, b)
+    # split into smaller raw blocks: same samples, same order of the other records
+    small = list(records(path, max_block_samples=30))
+    raw = [r for r in small if isinstance(r, RawBlock)]
+    assert max(r.feet_m_s2.size for r in raw) == 30
+    np.testing.assert_array_equal(np.concatenate([r.feet_m_s2 for r in raw]),
+                                  np.concatenate([r.feet_m_s2 for r in orig if isinstance(r, RawBlock)]))
+    assert [r for r in small if not isinstance(r, RawBlock)][1:] == \
+        [r for r in orig if not isinstance(r, (RawBlock, SessionStarted))]
+
+
+def test_resume_chain(tmp_path):
+    first = tmp_path / "a.h5"
+    write(first, synthetic_session(4, status="aborted"))
+    assert completed_steps(first) == {0, 1, 2, 3} and next_step_index(first) == 4
+    second = tmp_path / "b.h5"
+    # resumed_from as an absolute path that no longer exists: found by name beside the file
+    write(second, synthetic_session(2, first_step_index=4, status="aborted",
+                                    resumed_from="/elsewhere/a.h5"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert completed_steps(second) == {0, 1, 2, 3, 4, 5}
+    assert completed_steps(second, follow_chain=False) == {4, 5}
+    assert next_step_index(second) == 6
+    third = tmp_path / "c.h5"
+    write(third, list(synthetic_session(0, first_step_index=6, resumed_from=str(second))))
+    assert next_step_index(third) == 6
+    assert read_recording(second).resumed_from == "/elsewhere/a.h5"
+
+
+def test_exposures_today_mixed_folder(tmp_path):
+    write(tmp_path / "s01_a.h5", synthetic_session(2, started_utc="2026-12-14T08:00:00Z"))
+    write(tmp_path / "s01_b.h5", synthetic_session(3, started_utc="2026-12-14T09:00:00+00:00"))
+    write(tmp_path / "s01_old.h5", synthetic_session(2, started_utc="2026-12-13T23:59:00Z"))
+    # local time 00:30 at +02:00 is 22:30 UTC of the day before: not today
+    write(tmp_path / "s01_tz.h5", synthetic_session(2, started_utc="2026-12-15T00:30:00+02:00"))
+    write(tmp_path / "s02.h5", synthetic_session(4, subject_id="S02",
+                                                 started_utc="2026-12-14T08:30:00Z"))
+    (tmp_path / "notes.h5").write_bytes(b"junk")
+    with h5py.File(tmp_path / "other.h5", "w") as f:
+        f["x"] = 1
+    (tmp_path / "readme.txt").write_text("not scanned")
+    with pytest.warns(UserWarning) as caught:
+        got = exposures_today(tmp_path, "S01", "2026-12-14")
+    skipped = " ".join(str(w.message) for w in caught)
+    assert "notes.h5" in skipped and "other.h5" in skipped
+    assert [round(x.motion_s, 6) for x in got] == [2.0, 3.0, 2.0]   # a, b, tz (14th 22:30 UTC)
+    # each file contributes its latest (cumulative) summary
+    last_b = [r for r in synthetic_session(3) if isinstance(r, ExposureSummary)][-1]
+    assert got[1] == last_b
+    import datetime as dt
+    with pytest.warns(UserWarning):
+        assert [x.motion_s for x in exposures_today(tmp_path, "S02", dt.date(2026, 12, 14))] == [4.0]
