@@ -185,17 +185,18 @@ class SweepEngine:
         if self._stop.is_set():
             raise OperatorAbort(getattr(self, "_stop_reason", "operator stop"))
         blk = self.acq.read_block(self.n_block, timeout_s=max(1.0, 4 * self.opt.block_s / self.opt.speed))
-        st = self.ex.check()
         self.samples = blk.first_sample + len(blk.feet_m_s2)
-        if getattr(blk, "clipping", False):
-            raise SafetyFault("a sensor reports clipping (samples at the sensor's range)", "clipping")
-        ctx = BlockContext(blk.feet_m_s2, blk.head_m_s2, self.fs, blk.first_sample, self.freq,
-                           self.drive, self.target, self.phase, st, int(blk.lost_samples))
+        # recorded first: a block that shows a fault is part of the recording
         self._emit(R.RawBlock(blk.first_sample, self.fs, np.asarray(blk.feet_m_s2, float),
                               np.asarray(blk.head_m_s2, float),
                               self.drive if self.output_is_on else 0.0,
                               self.freq if self.output_is_on else 0.0, int(blk.lost_samples)))
         self.exposure.add(blk.feet_m_s2, motion=self.output_is_on and self.drive > 0)
+        st = self.ex.check()             # STAT?: trips raise DeviceFault; also the heartbeat
+        if getattr(blk, "clipping", False):
+            raise SafetyFault("a sensor reports clipping (samples at the sensor's range)", "clipping")
+        ctx = BlockContext(blk.feet_m_s2, blk.head_m_s2, self.fs, blk.first_sample, self.freq,
+                           self.drive, self.target, self.phase, st, int(blk.lost_samples))
         for c in self.conditions:
             c.check(ctx)
         return blk, st
@@ -521,12 +522,12 @@ class SweepEngine:
 
     def _abort_and_verify(self, cause: str) -> None:
         t0 = time.monotonic()
+        front0 = self._front_or_none()   # no I/O: the acquisition's buffer index
         abort_error = None
         try:
             self.ex.abort()              # first: nothing may delay the stop
         except Exception as exc:  # noqa: BLE001 - keep trying to verify
             abort_error = exc
-        front0 = self._front_or_none()
         self.fault_front_sample = front0
         self._emit_safe(R.Event(self.rig_time_s, "fault", cause, utc_now(),
                                 {"fault": self.fault_kind, "front_sample": front0 if front0 is not None else -1}))
@@ -534,7 +535,8 @@ class SweepEngine:
         quiet_since, observed = None, None
         # long enough to see the controller's watchdog stop the drive if the line is dead
         budget = max(self.opt.stop_timeout_wall_s, (self.opt.watchdog_s + 1.0) / self.opt.speed + 0.5)
-        while time.monotonic() - t0 < budget:
+        t1 = time.monotonic()
+        while time.monotonic() - t1 < budget:
             try:
                 if not self.ex.output_on():
                     verified = True
@@ -545,19 +547,25 @@ class SweepEngine:
                     self.ex.abort()
                 except Exception:  # noqa: BLE001
                     pass
-            if stream_ok:
-                peak = self._tail_block()
-                stream_ok = peak is not None
-                # the controller does not confirm: watch the platform itself stop (its
-                # watchdog turns the drive off once the host falls silent)
-                if peak is not None and peak < self.quiet_m_s2:
-                    quiet_since = self.samples if quiet_since is None else quiet_since
-                    if observed is None and self.samples - quiet_since >= 0.2 * self.fs:
-                        observed = self._rig_elapsed(t0, front0) - 0.2
+            if not stream_ok:
+                time.sleep(0.002)
+                continue
+            # the controller does not confirm: watch the platform itself stop (its watchdog
+            # turns the drive off once the host falls silent); read up to the rig's 'now'
+            target = self._front_or_none() or (self.samples + self.n_block)
+            while stream_ok and self.samples < target and observed is None:
+                first = self.samples
+                rms = self._tail_block()
+                stream_ok = rms is not None
+                if rms is not None and rms < self.quiet_m_s2:
+                    quiet_since = first if quiet_since is None else quiet_since
+                    if self.samples - quiet_since >= 0.2 * self.fs:
+                        ref = front0 if front0 is not None else first
+                        observed = max(0.0, (quiet_since - ref) / self.fs)
                 else:
                     quiet_since = None
-            else:
-                time.sleep(0.002)
+            if observed is not None:
+                break
         took = self._rig_elapsed(t0, front0)
         event = self._safe_event
         if verified:
@@ -574,19 +582,20 @@ class SweepEngine:
                   observed_off_s=observed if observed is not None else -1.0)
         # a little raw data after the stop, so the recording shows the ramp-down
         if stream_ok:
-            t_end = self.samples + int(0.3 * self.fs)
+            t_end = max(self.samples, front0 or 0) + int(0.6 * self.fs)
             while stream_ok and self.samples < t_end and \
-                    time.monotonic() - t0 < budget + 1.0:
+                    time.monotonic() - t1 < budget + 1.0:
                 stream_ok = self._tail_block() is not None
 
     @property
     def quiet_m_s2(self) -> float:
-        """Feet peak below which the platform counts as stopped: 5 % of the first target."""
+        """Feet rms (m/s²) below which the platform counts as stopped: 5 % of the first target
+        (peak), i.e. about 7 % of its rms; sensor noise at 40 dB SNR is 1 %."""
         return 0.05 * self.plan[self.first].level_m_s2_peak
 
     def _tail_block(self) -> float | None:
         """Read one short block after a fault (no safety checks, no heartbeat); returns the
-        block's feet peak (m/s²), None if the stream is gone."""
+        block's feet rms about its mean (m/s²), None if the stream is gone."""
         try:
             blk = self.acq.read_block(max(1, self.n_block // 2), timeout_s=0.2)
         except Exception:  # noqa: BLE001 - the stream may be the fault
@@ -595,7 +604,8 @@ class SweepEngine:
         self._emit_safe(R.RawBlock(blk.first_sample, self.fs, np.asarray(blk.feet_m_s2, float),
                                    np.asarray(blk.head_m_s2, float), 0.0, 0.0, int(blk.lost_samples)))
         x = np.asarray(blk.feet_m_s2, float)
-        return float(np.nanmax(np.abs(x))) if np.isfinite(x).any() else 0.0
+        x = x[np.isfinite(x)]
+        return float(np.sqrt(np.mean((x - x.mean()) ** 2))) if x.size else 0.0
 
     def _finish(self) -> R.SessionEnded:
         try:

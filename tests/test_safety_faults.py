@@ -1,0 +1,118 @@
+"""Every fault of the rig, injected mid-measurement of step 2, ends with the drive off within
+0.5 s of rig time, the cause recorded, and the recording intact with the completed step.
+Real drivers over the pty and socketcand; the simulated rig in this process (exact injection
+moment, truth); real HDF5Sink; the file is read back with sinks.reader."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from protocols import records as R
+from protocols.level import fit_amplitude
+from sinks.reader import read_recording
+from test_engine_harness import run_in_process, tiny_protocol
+
+QUIET = 0.05 * 2.942      # m/s² peak: the platform counts as stopped below 5 % of the target
+STEP2_HZ = 12.0
+
+# fault name, parameters, whether the acquisition still delivers a valid feet signal after the
+# fault (then the recording itself must show the platform stopping); after a stream fault the
+# acquisition is latched and the controller's OUTP? = 0 (and the after-run query) is the proof
+FAULTS = [
+    ("garbled", {"rate": 1.0}, True),
+    ("can_loss", {"rate": 0.3, "node": "all"}, False),
+    ("node_stop", {"node": "feet"}, False),
+    ("node_stop", {"node": "head"}, False),
+    ("stuck", {"node": "feet"}, False),
+    ("stuck", {"node": "head"}, False),
+    ("clipping", {"node": "feet", "range_m_s2": 2.0}, False),
+    ("sensor_fault", {"node": "head"}, False),
+    ("estop", {}, True),
+    ("overtravel", {}, True),
+]
+
+
+def inject_in_step2(name, params):
+    state = {"done": False}
+
+    def hook(r, eng, sim):
+        if (not state["done"] and isinstance(r, R.RawBlock) and eng.phase == "measure"
+                and len(eng.results) == 1):
+            state["done"] = True
+            state["t"] = sim.truth()["rig_time_s"]
+            sim.inject(name, **params)
+    return hook, state
+
+
+def controller_state(rig, sim):
+    for name in ("garbled", "serial_silence"):
+        if name in sim.active:
+            sim.clear(name)
+    rig.exciter._discard_input()
+    return {"output_on": rig.exciter.output_on(), "actual_v": rig.exciter.actual_amplitude()}
+
+
+def check_recording(out, valid_feet: bool):
+    rec = read_recording(out.path, load_raw=True)
+    assert rec.status == "aborted"
+    assert len(rec.steps) == 1 and rec.steps["index"][0] == 0
+    kinds = [e.kind for e in rec.events]
+    assert "fault" in kinds and "abort" in kinds
+    fault = next(e for e in rec.events if e.kind == "fault")
+    abort = next(e for e in rec.events if e.kind == "abort")
+    if valid_feet:
+        # independent of the controller's word: the platform itself went quiet within 0.5 s
+        # of rig time after the fault was detected (front = newest sample received then)
+        idx = rec.sample_index()
+        start = fault.data["front_sample"] + int(0.5 * rec.sample_rate_hz)
+        after = rec.feet_m_s2[idx >= start]
+        before = rec.feet_m_s2[(idx >= start - 1500) & (idx < start - 1000)]
+        assert after.size > 50, "the recording holds raw data after the stop"
+        assert fit_amplitude(before, rec.sample_rate_hz, STEP2_HZ) > 0.9 * 2.942
+        assert fit_amplitude(after, rec.sample_rate_hz, STEP2_HZ) < QUIET
+    return rec, fault, abort
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("name,params,valid_feet", FAULTS,
+                         ids=[f"{n}-{p.get('node', '')}" for n, p, _ in FAULTS])
+def test_fault_aborts_with_drive_off(tmp_path, name, params, valid_feet):
+    hook, state = inject_in_step2(name, params)
+    out = run_in_process(tmp_path, tiny_protocol(tmp_path, measure_s=3.0), hook=hook, after_run=controller_state)
+    assert state["done"]
+    assert out.ended.status == "aborted" and out.ended.steps_completed == 1
+    assert out.after == {"output_on": False, "actual_v": 0.0}
+    rec, fault, abort = check_recording(out, valid_feet)
+    if name == "garbled":       # every reply garbled: OUTP? unreadable, the platform is watched
+        assert abort.data["verified"] is False and 0 < abort.data["observed_off_s"] <= 0.5
+    else:
+        assert abort.data["verified"] is True
+        assert abort.data["drive_off_s"] <= 0.5
+    assert rec.end is not None and rec.end.status == "aborted"
+
+
+@pytest.mark.timeout(60)
+def test_serial_silence_drive_stopped_by_controller_watchdog(tmp_path):
+    """The host cannot command anything over a dead line: the engine says so loudly and the
+    controller's watchdog (set before motion, fed by every block's STAT?) stops the drive."""
+    hook, state = inject_in_step2("serial_silence", {})
+    out = run_in_process(tmp_path, tiny_protocol(tmp_path, measure_s=3.0), hook=hook, speed=10.0,
+                         after_run=controller_state)
+    assert out.ended.status == "aborted" and "DeviceTimeout" in out.ended.reason
+    assert out.after["output_on"] is False and out.after["actual_v"] == 0.0
+    rec = read_recording(out.path)
+    abort = next(e for e in rec.events if e.kind == "abort")
+    assert abort.data["verified"] is False and "NOT VERIFIED" in abort.message
+    watchdog_s = out.engine.opt.watchdog_s
+    assert 0 <= abort.data["observed_off_s"] <= watchdog_s + 0.5
+    assert len(rec.steps) == 1
+
+
+@pytest.mark.timeout(60)
+def test_fault_before_motion_refuses_to_move(tmp_path):
+    """E-stop pressed before the sweep starts: *CLS is refused, nothing moves, no step."""
+    from sim_hardware import make_fault
+    out = run_in_process(tmp_path, tiny_protocol(tmp_path, measure_s=3.0), faults=[make_fault("estop")])
+    assert out.ended.status == "aborted" and "E-stop" in out.ended.reason
+    assert not out.sink.of(R.StepResult)
+    assert all(b.drive_v_peak == 0 for b in out.sink.of(R.RawBlock))
