@@ -21,10 +21,10 @@ from protocols.records import (Event, ExposureSummary, RawBlock, SessionEnded, S
 
 G = 9.80665                     # standard gravity, m/s² per g
 FAULT_KINDS = ("fault", "abort", "error", "estop")
-#: plan keys (of protocols.plan.Step.to_dict()) that mark a rest after a step, if present.
-REST_KEYS = ("rest_after", "rest_after_s", "rest_s")
-#: plan key giving a step's expected rig duration (s), if present.
-DURATION_KEYS = ("expected_s", "duration_s")
+#: plan keys of protocols.plan.Step.to_dict(): the rest before a step, and the predicted rig
+#: time of a step (s); used when present.
+REST_KEY = "rest_before_s"
+DURATION_KEYS = ("ramp_in_s", "level_control_s", "settle_s", "measure_s", "ramp_out_s")
 A8_ACTION, A8_LIMIT, VDV_ACTION, VDV_LIMIT = 0.5, 1.15, 9.1, 21.0   # EU 2002/44/EC whole body
 
 
@@ -132,7 +132,9 @@ class ConsoleSink:
     def event_line(self, e: Event) -> str | None:
         t = hms(e.rig_time_s - (self._start_s or 0.0))
         if e.kind in FAULT_KINDS:
-            cause = f" ({e.data['cause']})" if isinstance(e.data, dict) and "cause" in e.data else ""
+            d = e.data if isinstance(e.data, dict) else {}
+            what = d.get("fault", d.get("cause"))
+            cause = f" [{what}]" if what and str(what) not in e.message else ""
             return f"!!! {e.kind.upper()} at t {t}: {e.message}{cause} !!!"
         if e.kind == "step":
             return None                             # the StepResult line says it already
@@ -143,23 +145,25 @@ class ConsoleSink:
         return f"  {e.kind}: {e.message}"
 
     def _remaining_s(self, r: StepResult) -> float:
-        """Rig time still to go: planned durations if the plan has them, else the mean time of
-        this session's steps so far times the steps left (rests excluded)."""
-        later = [s for s in self._plan if int(s.get("index", -1)) > r.index] if self._plan else []
+        """Rig time still to go, s: the plan's predicted step times and rests when the plan
+        has them, else the mean time of this session's steps so far times the steps left."""
+        later = [s for s in self._plan if int(s.get("index", -1)) > r.index]
+        keys = DURATION_KEYS + (REST_KEY,)
+        if later and all(isinstance(s.get(k), (int, float)) for s in later for k in keys):
+            return float(sum(s[k] for s in later for k in keys))
         n_left = len(later) if self._plan else max(0, (self.total_steps or 0) - r.index - 1)
-        for key in DURATION_KEYS:
-            if later and all(isinstance(s.get(key), (int, float)) for s in later):
-                return float(sum(s[key] for s in later))
         elapsed = self._rig_s - (self._start_s or 0.0)
         return elapsed / max(1, len(self._steps)) * n_left
 
     def _next_rest(self, index: int) -> str | None:
-        if not self._plan or not any(k in self._plan[0] for k in REST_KEYS):
+        """'next rest after step k' (1-based) from the plan's rests before steps, if known."""
+        if not self._plan or REST_KEY not in self._plan[0]:
             return None
         for s in self._plan:
             i = int(s.get("index", -1))
-            if i >= index and any(s.get(k) for k in REST_KEYS):
-                return "rest now" if i == index else f"next rest after step {i + 1}"
+            if i > index and (s.get(REST_KEY) or 0) > 0:
+                when = "now" if i == index + 1 else f"after step {i}"
+                return f"next rest {when} ({s[REST_KEY]:g} s)"
         return "no more rests"
 
     def _ended(self, e: SessionEnded) -> None:

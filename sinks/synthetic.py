@@ -18,9 +18,15 @@ G = 9.80665
 
 
 def synthetic_plan(n_steps: int) -> tuple[dict[str, Any], ...]:
+    """Dicts shaped like protocols.plan.Step.to_dict(): a rest before every third step."""
     freqs = np.geomspace(2.0, 40.0, n_steps) if n_steps > 1 else np.array([5.0])
     return tuple({"index": i, "frequency_hz": float(fr), "level_m_s2_peak": 0.3 * G,
-                  "rest_after": (i % 3 == 2), "label": f"step {i}"}
+                  "tolerance": 0.02, "settle_s": 0.5, "settle_rule": "cycles",
+                  "measure_min_s": 0.4, "measure_max_s": 2.0, "target_uncertainty": None,
+                  "measure_s": 0.4, "rest_before_s": 30.0 if (i % 3 == 0 and i > 0) else 0.0,
+                  "level_control_s": 0.1, "ramp_in_s": 0.0, "ramp_out_s": 0.0,
+                  "displacement_m_peak": 0.3 * G / (2 * np.pi * fr) ** 2,
+                  "predicted_transmissibility": 1.0, "predicted_phase_deg": None}
                  for i, fr in enumerate(freqs))
 
 
