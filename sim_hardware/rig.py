@@ -10,9 +10,10 @@ blocks: sensors → frames → bus.
 from __future__ import annotations
 
 import math
-import pathlib
+import sys
 import threading
 import time
+import traceback
 
 import numpy as np
 
@@ -103,6 +104,7 @@ class SimRig:
         self._serial: PtySerialDevice | None = None
         self._can: SocketcandServer | None = None
         self.announcement: dict | None = None
+        self.failed: BaseException | None = None     # set if rig time stopped on an exception
 
     # -- lifecycle ------------------------------------------------------------------------------
     def start(self) -> dict:
@@ -261,6 +263,16 @@ class SimRig:
 
     # -- rig time -------------------------------------------------------------------------------
     def _run(self) -> None:
+        try:
+            self._pace()
+        except BaseException as exc:  # noqa: BLE001 - a dead clock must be loud, not silent
+            self.failed = exc
+            traceback.print_exc(file=sys.stderr)
+            with self._lock:
+                self.controller.trip("estop")     # a rig whose clock died cuts its drive
+            self._stop.set()
+
+    def _pace(self) -> None:
         rate = self.speed * self.fs                     # rig samples per wall second
         wall0, s0 = time.monotonic(), self.sample
         while not self._stop.is_set():

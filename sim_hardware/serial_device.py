@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import os
 import select
+import sys
 import threading
+import traceback
 import tty
 from typing import Callable
 
@@ -91,7 +93,11 @@ class PtySerialDevice:
             text = ""              # an over-long line is answered as a syntax error
         else:
             text = raw.decode("ascii", errors="replace")
-        reply = self.handle(text)
+        try:
+            reply = self.handle(text)
+        except Exception:  # noqa: BLE001 - a firmware bug still answers the line, and loudly
+            traceback.print_exc(file=sys.stderr)
+            reply = "ERR " + P.format_error(P.ErrorCode.COMMAND)
         if self.garble():
             self._write(self.garbage(reply) + P.LINE_END)
         else:

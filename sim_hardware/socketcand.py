@@ -18,8 +18,10 @@ from __future__ import annotations
 
 import select
 import socket
+import sys
 import threading
 import time
+import traceback
 from typing import Callable
 
 import numpy as np
@@ -223,7 +225,11 @@ class SocketcandServer:
                 break
             msg = c.inbuf[start + 1:end].split()
             c.inbuf = c.inbuf[end + 1:]
-            self._handle(c, msg)
+            try:
+                self._handle(c, msg)
+            except Exception:  # noqa: BLE001 - one bad message must not kill the bus
+                traceback.print_exc(file=sys.stderr)
+                self._reply(c, "< error internal >")
 
     def _reply(self, c: _Client, text: str) -> None:
         with self._lock:

@@ -167,11 +167,13 @@ def test_fault_spec_parsing_and_refusals():
 
 @pytest.mark.timeout(60)
 def test_cli_bad_input_is_one_line_exit_2_and_no_announcement():
-    for args in (["--fault", "bogus@3"], ["--subject", "/nonexistent/subject.toml"],
-                 ["--speed", "-1"]):
-        p = subprocess.run([sys.executable, "-m", "wbvcli", "sim-rig", *args], capture_output=True,
-                           text=True, timeout=50)
-        assert p.returncode == 2, (args, p.stderr)
-        assert p.stdout == ""
-        lines = p.stderr.strip().splitlines()
-        assert len(lines) == 1 and lines[0].startswith("wbv: error: "), p.stderr
+    cases = (["--fault", "bogus@3"], ["--subject", "/nonexistent/subject.toml"], ["--speed", "-1"],
+             ["--fault", "can_loss:rate=7"])
+    procs = [subprocess.Popen([sys.executable, "-m", "wbvcli", "sim-rig", *a], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for a in cases]
+    for args, p in zip(cases, procs):
+        out, err = p.communicate(timeout=50)
+        assert p.returncode == 2, (args, err)
+        assert out == ""
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("wbv: error: "), err

@@ -45,8 +45,10 @@ def run(args) -> int:
         ann = rig.start()
         sys.stdout.write(json.dumps(ann) + "\n")
         sys.stdout.flush()
-        while not done.wait(0.5):
-            pass
+        while not done.wait(0.2):
+            if rig.failed is not None:
+                print(f"wbv: sim-rig stopped: {type(rig.failed).__name__}: {rig.failed}", file=sys.stderr)
+                return 1
     finally:
         rig.stop()
         for s, h in old.items():
