@@ -1,0 +1,73 @@
+"""The accelerometer nodes on the CAN bus (python-can socketcand client + cantools only): NODE_CMD
+answers, one sample clock for both nodes, seq wrap-around, idle STATUS, unsupported rate."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from sim_hardware import SimRig
+from test_sim_client import Nodes
+
+FS = 1000
+
+
+@pytest.fixture(scope="module")
+def nodes():
+    rig = SimRig(speed=40, seed=2)
+    n = Nodes(rig.start())
+    yield rig, n
+    n.close()
+    rig.stop()
+
+
+def statuses(nodes: Nodes, wall_s: float) -> list[dict]:
+    out, deadline = [], time.monotonic() + wall_s
+    while time.monotonic() < deadline:
+        m = nodes.bus.recv(0.05)
+        if m is not None and m.arbitration_id in (0x701, 0x702):
+            d = nodes.db.decode_message(m.arbitration_id, m.data, decode_choices=False)
+            out.append({"id": m.arbitration_id, **d})
+    return out
+
+
+@pytest.mark.timeout(60)
+def test_one_sample_clock_for_both_nodes_across_seq_wrap(nodes):
+    rig, n = nodes
+    n.start()
+    r = n.read(13500, timeout_s=30)            # 4500 frames: seq wraps at 4096
+    n.stop()
+    for node in ("feet", "head"):
+        o = r[node]
+        assert o["got"].all() and not np.isnan(o["a"]).any()
+        # frame j carries samples 3j..3j+2: its timestamp is start + 3j/fs (rig time)
+        t = o["t"]
+        assert np.allclose(np.diff(t), 3 / FS, atol=2e-6)
+    assert r["feet"]["t"][0] == r["head"]["t"][0]           # both restarted at the same sample
+    assert r["feet"]["wrap"] == r["head"]["wrap"] == 4096       # seq went 4095 → 0 once
+
+
+@pytest.mark.timeout(60)
+def test_node_commands_are_answered_and_idle_nodes_report(nodes):
+    rig, n = nodes
+    n.drain()
+    n.send_cmd(1, 1)                                        # START feet only
+    st = statuses(n, 0.3)
+    assert {(s["id"], s["state"]) for s in st if s["id"] == 0x701} >= {(0x701, 1)}
+    assert all(s["state"] == 0 for s in st if s["id"] == 0x702)    # head idle (periodic)
+    n.send_cmd(1, 2)
+    n.send_cmd(255, 3, 500)                                 # unsupported rate → error 2
+    st = statuses(n, 0.3)
+    errs = {s["id"]: s["error"] for s in st if s["error"]}
+    assert errs == {0x701: 2, 0x702: 2}
+    n.send_cmd(255, 3, FS)
+    n.send_cmd(2, 9)                                        # unknown command → error 1
+    st = statuses(n, 0.3)
+    assert any(s["id"] == 0x702 and s["error"] == 1 for s in st)
+    assert any(s["id"] == 0x701 and s["sample_rate_hz"] == FS and s["error"] == 0 for s in st)
+    # idle: a STATUS once per second of rig time (40x: 40 per wall second per node)
+    n.drain()
+    st = statuses(n, 0.5)
+    per_node = sum(1 for s in st if s["id"] == 0x701)
+    assert 10 <= per_node <= 25, per_node
