@@ -10,8 +10,10 @@ after every raw write. A ``kill -9`` at any moment therefore leaves a file that 
 ``swmr=True``, or after ``h5clear -s``) and holds every step whose ``handle()`` had returned.
 
 Acquisition path: ``handle(RawBlock)`` only copies the two arrays into a buffer; the buffer is
-written (and flushed) once it holds ``raw_flush_s`` of rig time, and before every other record,
-so raw samples are on disk no later than the step that refers to them.
+written (and flushed) once it holds ``raw_flush_s`` of rig time (and at least ``raw_min_wall_s``
+of wall time has passed since the last raw write, which only matters above ``--speed 5``: it
+bounds the flush overhead of fast simulated sweeps), and always before every other record, so
+raw samples are on disk no later than the step that refers to them.
 
 Nothing is created before SessionStarted: records that arrive earlier are kept and written then,
 and a sink closed without a session leaves no file.
@@ -19,6 +21,7 @@ and a sink closed without a session leaves no file.
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -40,13 +43,18 @@ class HDF5Sink:
     """Sink writing ``path`` (parent folders are created; an existing file is refused).
 
     ``raw_flush_s``: rig time of raw data buffered before it is written and flushed, s.
+    ``raw_min_wall_s``: least wall time between two raw writes, s (see module doc).
     ``chunk_samples``: HDF5 chunk length of the per-sample raw datasets.
     """
 
-    def __init__(self, path: str | Path, *, raw_flush_s: float = 0.5, chunk_samples: int = 8192):
+    def __init__(self, path: str | Path, *, raw_flush_s: float = 0.5, raw_min_wall_s: float = 0.1,
+                 chunk_samples: int = 4096):
         self.path = Path(path)
         self._refuse_existing()
         self.raw_flush_s = float(raw_flush_s)
+        self.raw_min_wall_s = float(raw_min_wall_s)
+        self._last_raw_wall = 0.0
+        self._ds: dict[str, h5py.Dataset] = {}
         self.chunk_samples = int(chunk_samples)
         self._f: h5py.File | None = None
         self._pending: list[Any] = []
@@ -105,7 +113,8 @@ class HDF5Sink:
             self._raw.append((self._seq, rec, feet, head))
             self._raw_buffered += feet.size
             self._rig_time_s = (rec.first_sample + feet.size) / rec.sample_rate_hz
-            if self._raw_buffered >= self._flush_at:
+            if (self._raw_buffered >= self._flush_at
+                    and time.monotonic() - self._last_raw_wall >= self.raw_min_wall_s):
                 self._write_raw()
                 self._flush()
             return
@@ -146,7 +155,7 @@ class HDF5Sink:
 
     # -- writing --------------------------------------------------------------------------------
     def _append(self, table: str, row: tuple) -> None:
-        ds = self._f[table]
+        ds = self._ds[table]
         n = self._rows[table]
         ds.resize((n + 1,))
         ds[n] = np.array(row, dtype=ds.dtype)
@@ -164,9 +173,8 @@ class HDF5Sink:
             "drive_v_peak": np.concatenate([np.full(b[2].size, b[1].drive_v_peak) for b in blocks]),
             "frequency_hz": np.concatenate([np.full(b[2].size, b[1].frequency_hz) for b in blocks]),
         }
-        raw = self._f["raw"]
         for name, data in per_sample.items():
-            ds = raw[name]
+            ds = self._ds[name]
             ds.resize((n0 + total,))
             ds[n0:] = data
         table = np.zeros(len(blocks), dtype=L.BLOCK_DTYPE)
@@ -175,14 +183,15 @@ class HDF5Sink:
             table[i] = (seq, rec.first_sample, row, feet.size, rec.lost_samples,
                         rec.drive_v_peak, rec.frequency_hz)
             row += feet.size
-        ds = raw["blocks"]
+        ds = self._ds["raw/blocks"]
         nb = self._rows["raw/blocks"]
         ds.resize((nb + len(blocks),))
         ds[nb:] = table
         if nb == 0:
-            raw.attrs.modify("first_sample", blocks[0][1].first_sample)
+            self._f["raw"].attrs.modify("first_sample", blocks[0][1].first_sample)
         self._rows["raw/blocks"] = nb + len(blocks)
         self._raw_rows = n0 + total
+        self._last_raw_wall = time.monotonic()
 
     def _flush(self) -> None:
         self._f.flush()
@@ -213,6 +222,8 @@ class HDF5Sink:
             raise
         tmp.unlink()
         self._f = f
+        self._ds = {name: f["raw"][name] for name, _, _ in L.RAW_SAMPLE_DATASETS}
+        self._ds.update({table: f[table] for table in L.TABLES})
         self._flush_at = max(1, int(round(self.raw_flush_s * s.sample_rate_hz)))
 
     def _refuse_existing(self) -> None:
