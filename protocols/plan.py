@@ -1,13 +1,16 @@
 """A protocol resolved into a plan: a tuple of :class:`Step`, plain data the engine executes.
 
 ``make_plan(protocol, model)`` fixes, per step, the frequency, the target level, the settle time
-(the longest of the protocol's cycles, seconds and, if asked, a multiple of the model's slowest
-decay time constant seen at the head), the measurement rule, the rest to take before the step,
+(the longest of the protocol's cycles, seconds and, if asked, the model's: the time for the
+head's switching transient to fall below ``model_fraction`` of the steady response at that
+frequency (:func:`transient_settle_s`), or a multiple of the model's slowest decay time constant
+seen at the head), the measurement rule, the rest to take before the step,
 and the model's predicted transmissibility. Nothing here touches hardware; the engine decides
 what really happens (level convergence, the real dwell) and records it.
 
-Time predictions need what only the run knows; they assume :data:`LEVEL_CONTROL_S` of motion per
-step for level convergence, a full ramp (max drive / ramp rate) in and out at the start, the end
+Time predictions need what only the run knows; they assume ``level_control_s`` of motion per
+step for level convergence (:data:`LEVEL_CONTROL_S` + :data:`LEVEL_CONTROL_CYCLES` cycles; about
+what the engine took on the simulated rig), a full ramp (max drive / ramp rate) in and out at the start, the end
 and around every rest, and the protocol's ``expected_snr_db`` for a target-uncertainty dwell.
 The exposure prediction counts all of that motion at the full level (conservative).
 Units: Hz, m/s² peak, s, V peak.
@@ -21,10 +24,13 @@ from typing import Any
 
 import numpy as np
 
-from protocols.spec import Protocol
+from protocols.spec import CEILINGS, Protocol
 
-#: assumed motion time per step for level convergence (ramp to level + 2-3 updates), s
-LEVEL_CONTROL_S = 1.5
+#: assumed motion time per step for level convergence (ramp to level + 1-3 updates):
+#: LEVEL_CONTROL_S + LEVEL_CONTROL_CYCLES / f, s (the engine took 2.2-3.9 s at 30-6 Hz on the
+#: simulated rig, 1-2 updates)
+LEVEL_CONTROL_S = 2.0
+LEVEL_CONTROL_CYCLES = 10.0
 #: sample rate assumed when predicting a target-uncertainty dwell, Hz
 NOMINAL_SAMPLE_RATE_HZ = 1000.0
 
@@ -44,6 +50,7 @@ class Step:
     target_uncertainty: float | None   # relative standard uncertainty of |H/F| to reach, or None
     measure_s: float                # predicted dwell, s (see module doc)
     rest_before_s: float            # rest (drive off) to take before this step, s (0: none)
+    level_control_s: float          # predicted motion for level convergence, s
     ramp_in_s: float                # predicted ramp-in before this step (first, after a rest), s
     ramp_out_s: float               # predicted ramp-out after it (last, before a rest), s
     displacement_m_peak: float      # platform displacement at the target level, m peak
@@ -58,7 +65,8 @@ class Step:
     @property
     def predicted_motion_s(self) -> float:
         """Predicted time with the drive on for this step (ramps, convergence, settle, dwell), s."""
-        return self.ramp_in_s + LEVEL_CONTROL_S + self.settle_s + self.measure_s + self.ramp_out_s
+        return (self.ramp_in_s + self.level_control_s + self.settle_s + self.measure_s
+                + self.ramp_out_s)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -88,6 +96,46 @@ def slowest_decay_s(model: Any) -> float:
     return float(max(taus))
 
 
+def head_modes(model: Any) -> tuple[np.ndarray, np.ndarray, float]:
+    """Poles λ (rad/s), residues r and feedthrough d of the model's head transmissibility
+    H(s) = d + Σ r_k / (s − λ_k), from ``model.state_space(outputs=("H",))``."""
+    ss = model.state_space(outputs=("H",))
+    lam, V = np.linalg.eig(np.asarray(ss.A, dtype=float))
+    w = np.linalg.solve(V, np.asarray(ss.B, dtype=float))[:, 0]
+    r = (np.asarray(ss.C, dtype=float)[0] @ V) * w
+    return lam, r, float(np.asarray(ss.D, dtype=float).ravel()[0])
+
+
+def transient_settle_s(modes: tuple[np.ndarray, np.ndarray, float], f: float,
+                       fraction: float, previous_f: float | None = None) -> float:
+    """Time after which the model's head transient is below ``fraction`` of its steady response.
+
+    Switching a unit sine at f on (and, with ``previous_f``, the previous step's sine off) starts
+    each mode k with amplitude at most |r_k/(λ_k − jω)|; the bound is the sum over modes and
+    switched frequencies of those amplitudes times e^(Re λ_k t), relative to |H(jω)|. A
+    level change or a slow ramp excites less than a switch, so this is conservative. s.
+    """
+    lam, r, d = modes
+    jw = 2j * np.pi * f
+    h = abs(d + np.sum(r / (jw - lam)))
+    amp = np.abs(r / (lam - jw))
+    if previous_f is not None:
+        amp = amp + np.abs(r / (lam - 2j * np.pi * previous_f))
+    w = amp / max(h, 1e-300)
+    decay = np.minimum(lam.real, -1e-9)                     # an undamped mode never settles
+
+    def excess(t: float) -> float:
+        return float(np.sum(w * np.exp(decay * t))) - fraction
+    if excess(0.0) <= 0:
+        return 0.0
+    hi = float(np.max(-1.0 / decay[w > 0])) * math.log(max(np.sum(w) / fraction, 1.0 + 1e-12))
+    lo = 0.0
+    for _ in range(60):                                     # bisection to ~1e-18 of hi
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if excess(mid) > 0 else (lo, mid)
+    return hi
+
+
 def dwell_for_uncertainty_s(target_u: float, snr_db: float, f: float,
                             sample_rate_hz: float = NOMINAL_SAMPLE_RATE_HZ) -> float:
     """Predicted dwell (whole cycles) for |H/F| to reach ``target_u`` if both channels have
@@ -108,14 +156,19 @@ def make_plan(protocol: Protocol, model: Any = None, *,
     """
     s, m, rest = protocol.settle, protocol.measure, protocol.rest
     ramp = protocol.max_drive_v_peak / protocol.ramp_rate_v_per_s   # worst-case full ramp, s
-    tau = slowest_decay_s(model) if (model is not None and s.from_model) else None
+    use_model = model is not None and s.from_model
+    tau = slowest_decay_s(model) if use_model and s.model_fraction is None else None
+    modes = head_modes(model) if use_model and s.model_fraction is not None else None
+    cap = s.max_seconds if s.max_seconds is not None else CEILINGS["step_s"]
     steps: list[Step] = []
     since_steps, since_motion_s = 0, 0.0
     for i, f in enumerate(protocol.frequencies_hz):
         rules = {"cycles": s.cycles / f, "seconds": s.seconds}
         if tau is not None:
-            cap = s.max_seconds if s.max_seconds is not None else math.inf
             rules["model"] = min(s.model_tau_multiple * tau, cap)
+        if modes is not None:       # the previous step's sine switched off (even after a rest)
+            prev = steps[-1].frequency_hz if steps else None
+            rules["model"] = min(transient_settle_s(modes, f, s.model_fraction, prev), cap)
         rule = max(rules, key=rules.get)
         settle_s = rules[rule]
 
@@ -131,7 +184,8 @@ def make_plan(protocol: Protocol, model: Any = None, *,
             h = complex(np.asarray(model.transmissibility(np.array([f]), to="H")).ravel()[0])
             pred_t, pred_ph = abs(h), wrap_deg(math.degrees(math.atan2(h.imag, h.real)))
 
-        motion_s = LEVEL_CONTROL_S + settle_s + measure_s
+        control_s = LEVEL_CONTROL_S + LEVEL_CONTROL_CYCLES / f
+        motion_s = control_s + settle_s + measure_s
         rest_s = 0.0
         if rest is not None and i > 0:
             due = (rest.after_steps is not None and since_steps >= rest.after_steps) or \
@@ -146,7 +200,7 @@ def make_plan(protocol: Protocol, model: Any = None, *,
                           tolerance=protocol.level_tolerance, settle_s=settle_s, settle_rule=rule,
                           measure_min_s=min_s, measure_max_s=max_s,
                           target_uncertainty=m.target_uncertainty, measure_s=measure_s,
-                          rest_before_s=rest_s, ramp_in_s=ramp if (i == 0 or rest_s > 0) else 0.0,
+                          rest_before_s=rest_s, level_control_s=control_s, ramp_in_s=ramp if (i == 0 or rest_s > 0) else 0.0,
                           ramp_out_s=0.0,
                           displacement_m_peak=protocol.level_m_s2_peak / (2 * math.pi * f) ** 2,
                           predicted_transmissibility=pred_t, predicted_phase_deg=pred_ph))

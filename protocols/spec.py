@@ -57,8 +57,9 @@ class Level:
 class Settle:
     cycles: float            # at least this many cycles of the step's frequency, after convergence
     seconds: float           # and at least this long, s
-    from_model: bool         # also wait model_tau_multiple x the model's slowest decay time constant
-    model_tau_multiple: float
+    from_model: bool         # also wait as long as the predicting model says (one of the two:)
+    model_fraction: float | None      # until its head transient is below this fraction, or
+    model_tau_multiple: float | None  # this many times its slowest decay time constant
     max_seconds: float | None   # cap on the model-derived settle time, s (None: CEILINGS["step_s"])
 
 
@@ -268,12 +269,21 @@ def _parse_tables(top: _Table) -> dict[str, Any]:
     f_min = min(freqs)
     tol = top.number("level_tolerance", ceiling=CEILINGS["level_tolerance"])
 
-    st = top.table("settle", ("cycles", "seconds", "from_model", "model_tau_multiple", "max_seconds"))
+    st = top.table("settle", ("cycles", "seconds", "from_model", "model_fraction",
+                              "model_tau_multiple", "max_seconds"))
+    from_model = st.boolean("from_model", False)
+    for k in ("model_fraction", "model_tau_multiple", "max_seconds"):
+        if st.has(k) and not from_model:
+            raise st.err(k, "only used with from_model = true")
+    if st.has("model_fraction") and st.has("model_tau_multiple"):
+        raise st.err("model_tau_multiple", "give model_fraction or model_tau_multiple, not both")
+    frac = st.number("model_fraction", ceiling=0.5) if st.has("model_fraction") else None
     settle = Settle(cycles=st.number("cycles", 0.0, positive=False),
                     seconds=st.number("seconds", 0.0, positive=False, ceiling=step_s),
-                    from_model=st.boolean("from_model", False),
-                    model_tau_multiple=st.number("model_tau_multiple", 5.0, ceiling=20.0),
-                    max_seconds=st.number("max_seconds", step_s, ceiling=step_s)
+                    from_model=from_model, model_fraction=frac,
+                    model_tau_multiple=None if (frac is not None or not from_model)
+                    else st.number("model_tau_multiple", 5.0, ceiling=20.0),
+                    max_seconds=st.number("max_seconds", ceiling=step_s)
                     if st.has("max_seconds") else None)
     if settle.cycles <= 0 and settle.seconds <= 0 and not settle.from_model:
         raise st.err("cycles", "give cycles or seconds > 0 (or from_model = true)")

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from protocols.exposure import predict_sine_exposure, wk_gain
-from protocols.plan import (LEVEL_CONTROL_S, Step, make_plan, predicted_duration_s,
-                            predicted_exposure, predicted_motion_s)
+from protocols.plan import (LEVEL_CONTROL_CYCLES, LEVEL_CONTROL_S, Step, head_modes, make_plan,
+                            predicted_duration_s, predicted_exposure, predicted_motion_s,
+                            transient_settle_s)
 from protocols.spec import load_protocol, parse_protocol
 
 pytestmark = pytest.mark.timeout(60)
@@ -134,19 +135,19 @@ def test_target_uncertainty_dwell():
 
 
 def test_rest_by_exposure_time():
-    # each step: 1.5 s control + settle + dwell ~ 4-9 s; rest once 10 s of motion would be passed
-    p = proto(**{"after_steps = 2\n": "after_exposure_s = 10.0\n"})
+    # rest once 13 s of motion since the last rest would be passed
+    p = proto(**{"after_steps = 2\n": "after_exposure_s = 13.0\n"})
     plan = make_plan(p)
     block, worst = 0.0, 0.0
     for s in plan:
-        motion = LEVEL_CONTROL_S + s.settle_s + s.measure_s
+        motion = LEVEL_CONTROL_S + LEVEL_CONTROL_CYCLES / s.frequency_hz + s.settle_s + s.measure_s
         if s.rest_before_s:
             block = 0.0
         block += motion
         worst = max(worst, block)
-    # motion per step 8.8, 5.2, 3.9, 3.8, 3.8 s: 8.8 | 5.2 + 3.9 | 3.8 + 3.8
+    # motion per step 12.7, 7.3, 5.2, 4.7, 4.5 s: 12.7 | 7.3 + 5.2 | 4.7 + 4.5
     assert [s.rest_before_s for s in plan] == [0.0, 30.0, 0.0, 30.0, 0.0]
-    assert worst <= 10.0
+    assert worst <= 13.0
     # both rules: whichever comes first
     p = proto(**{"after_steps = 2\n": "after_steps = 4\nafter_exposure_s = 1000.0\n"})
     assert [s.rest_before_s for s in make_plan(p)] == [0, 0, 0, 0, 30.0]
@@ -158,7 +159,9 @@ def test_rest_by_exposure_time():
 def test_durations_and_exposure():
     p = proto()
     plan = make_plan(p)
-    motion = sum(LEVEL_CONTROL_S + s.settle_s + s.measure_s for s in plan) + 6 * 2.0   # 6 ramps of 2 s
+    assert [s.level_control_s for s in plan] == pytest.approx(
+        [LEVEL_CONTROL_S + LEVEL_CONTROL_CYCLES / f for f in (3.0, 6.0, 12.0, 24.0, 48.0)])
+    motion = sum(s.level_control_s + s.settle_s + s.measure_s for s in plan) + 6 * 2.0   # 6 ramps of 2 s
     assert predicted_motion_s(plan) == pytest.approx(motion)
     assert predicted_duration_s(plan) == pytest.approx(motion + 60.0)
     e = predicted_exposure(plan)
@@ -191,8 +194,14 @@ def test_shipped_plans_with_the_real_model():
     t = model.transmissibility(f, to="H")
     assert [s.predicted_transmissibility for s in plan] == pytest.approx(np.abs(t).tolist())
     assert [s.predicted_phase_deg for s in plan] == pytest.approx(np.degrees(np.angle(t)).tolist())
-    tau = max(model.decay_time_constants_s(outputs=("H",)))
-    assert all(s.settle_s >= min(std.settle.model_tau_multiple * tau, std.settle.max_seconds) for s in plan)
+    # settle: the 10-cycle / 1 s floors, or the model's transient rule where that is longer
+    modes = head_modes(model)
+    for prev, s in zip((None,) + plan[:-1], plan):
+        model_s = min(transient_settle_s(modes, s.frequency_hz, 0.01,
+                                         prev.frequency_hz if prev else None), 8.0)
+        assert s.settle_s == pytest.approx(max(10 / s.frequency_hz, 1.0, model_s))
+        assert (s.settle_rule == "model") == (model_s > max(10 / s.frequency_hz, 1.0))
+    assert plan[-1].settle_rule == "model" and plan[-1].settle_s > 2.0     # 50 Hz: head moves least
     rests = [s.index for s in plan if s.rest_before_s]
     assert len(rests) >= 3 and all(b - a <= std.rest.after_steps for a, b in zip([0] + rests, rests))
     assert 5 * 60 < predicted_duration_s(plan) < 20 * 60           # minutes, not hours
@@ -202,3 +211,32 @@ def test_shipped_plans_with_the_real_model():
     quick = make_plan(load_protocol("quick"), model)
     assert predicted_duration_s(quick) <= 60.0                    # about 3 s wall at --speed 20
     assert [s.rest_before_s > 0 for s in quick] == [False, False, False, True, False]
+
+
+@pytest.mark.parametrize("f_prev,f", [(47.0, 50.0), (21.0, 22.5), (None, 22.5), (None, 6.0)])
+def test_transient_settle_bounds_the_simulated_transient(f_prev, f):
+    """Simulate the model's head (its state space) for a sine switched on at t0, phase-continuously
+    from the previous step's sine when there is one: from the planned settle time on, the head
+    is within 1 % of its steady response; and the bound is not absurdly conservative."""
+    from scipy import signal
+    from model.body import build_model
+    from model.subject import load_subject
+    model = build_model(load_subject("us-50th-male"))
+    ss = model.state_space(outputs=("H",))
+    fs, t0 = 2000.0, (20.0 if f_prev else 0.0)
+    t = np.arange(int((t0 + 8.0) * fs)) / fs
+    w_prev = 2 * np.pi * (f_prev or 0.0)
+    phase = np.where(t < t0, w_prev * t, 2 * np.pi * f * (t - t0) + w_prev * t0)
+    _, y, _ = signal.lsim((ss.A, ss.B, ss.C, ss.D), np.sin(phase), t)
+    h = complex(np.ravel(model.transmissibility(np.array([f]), to="H"))[0])
+    dev = np.abs(y - np.imag(h * np.exp(1j * phase))) / abs(h)
+    after = t >= t0
+    ta, dev = t[after] - t0, dev[after]
+    bound = transient_settle_s(head_modes(model), f, 0.01, f_prev)
+    assert dev[ta >= bound].max() <= 0.01
+    late = ta[dev > 0.01]
+    true_settle = late[-1] if late.size else 0.0
+    assert true_settle <= bound <= 4 * true_settle + 0.3
+    # the modes reproduce the model's transmissibility
+    lam, r, d = head_modes(model)
+    assert d + np.sum(r / (2j * np.pi * f - lam)) == pytest.approx(h, rel=1e-9)

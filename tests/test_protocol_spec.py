@@ -101,7 +101,7 @@ def test_shipped_protocols_load_and_are_thesis_like():
     assert density(5, 8) > density(9, 15)           # denser at the ~6 Hz resonance
     assert density(16, 21) > density(22, 34)        # ... at 17-20 Hz
     assert density(36, 44) > density(45, 50) or density(36, 44) >= 0.5   # ... near 40 Hz
-    assert std.rest is not None and std.settle.from_model
+    assert std.rest is not None and std.settle.from_model and std.settle.model_fraction == 0.01
     q = load_protocol("quick")
     assert 5 <= len(q.frequencies_hz) <= 6 and q.rest.after_steps == 3 and q.rest.duration_s <= 5
     assert load_protocol(shipped_protocols()["quick"]).frequencies_hz == q.frequencies_hz
@@ -206,6 +206,13 @@ REFUSALS = [
     (dict(limits__platform_m_s2_peak=2.5), "limits.platform_m_s2_peak", "below the level"),
     (dict(exposure={"a8_action_m_s2": 0.9, "a8_limit_m_s2": 0.8}), "exposure.a8_action_m_s2", "<="),
     (dict(settle={"cycles": 0, "seconds": 0}), "settle.cycles", "give cycles or seconds"),
+    (dict(settle__model_fraction=0.01), "settle.model_fraction", "only used with from_model"),
+    (dict(settle__max_seconds=3.0), "settle.max_seconds", "only used with from_model"),
+    (dict(settle__from_model=True, settle__model_fraction=0.01, settle__model_tau_multiple=4.0),
+     "settle.model_tau_multiple", "not both"),
+    (dict(settle__from_model=True, settle__model_fraction=0.0), "settle.model_fraction", "> 0"),
+    (dict(settle__from_model=True, settle__model_fraction=0.8), "settle.model_fraction", "ceiling"),
+    (dict(settle__from_model=True, settle__model_tau_multiple=50.0), "settle.model_tau_multiple", "ceiling"),
     (dict(measure={"seconds": 0}), "measure.cycles", "target_uncertainty"),
     (dict(measure={"cycles": 10, "target_uncertainty": 0.01}), "measure.max_seconds", "missing"),
     (dict(measure={"cycles": 10, "target_uncertainty": 0.01, "max_seconds": 1.0}),
