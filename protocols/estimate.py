@@ -161,11 +161,11 @@ def estimate_step(feet, head, fs: float, f: float, *, first_sample: int = 0,
         raise ValueError("feet amplitude is zero: no transmissibility")
     ratio = H.amplitude / F.amplitude
     T = abs(ratio)
-    rel = math.hypot(H.u_amplitude_peak / H.amplitude_peak if H.amplitude_peak else math.inf,
-                     F.u_amplitude_peak / F.amplitude_peak)
+    # u(T)² = (u_H/|F|)² + (T u_F/|F|)²  (first-order propagation; finite also when |H| = 0)
+    u_t = math.hypot(H.u_amplitude_peak, T * F.u_amplitude_peak) / F.amplitude_peak
     u_ph = math.degrees(math.hypot(H.u_phase_rad, F.u_phase_rad))
     return StepEstimate(transmissibility=T, phase_deg=_wrap_deg(math.degrees(math.atan2(ratio.imag, ratio.real))),
-                        u_transmissibility=T * rel, u_phase_deg=u_ph,
+                        u_transmissibility=u_t, u_phase_deg=u_ph,
                         feet_m_s2_peak=F.amplitude_peak, head_m_s2_peak=H.amplitude_peak,
                         snr_db=H.snr_db, snr_feet_db=F.snr_db, thd_feet=F.thd, thd_head=H.thd,
                         n_samples=n, feet=F, head=H)

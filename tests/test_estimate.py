@@ -168,3 +168,17 @@ def test_samples_for_uncertainty_reaches_its_target():
     assert samples_for_uncertainty(target, snr_db, FS, f, snr_feet_db=60) < n
     assert samples_for_uncertainty(target, snr_db - 6, FS, f) > 3 * n
     assert samples_for_uncertainty(0.5, 60, FS, f) == whole_cycles(167, FS, f)   # at least a cycle
+
+
+def test_dead_head_channel_gives_finite_numbers():
+    """A head sensor reading only noise: |H/F| ~ 0 with a finite uncertainty, low SNR."""
+    rng = np.random.default_rng(3)
+    feet = sine(2.94, 10.0, 0.0, 2000) + 0.01 * rng.standard_normal(2000)
+    e = estimate_step(feet, 0.01 * rng.standard_normal(2000), FS, 10.0)
+    assert e.transmissibility < 0.002 and math.isfinite(e.u_transmissibility)
+    assert e.u_transmissibility == pytest.approx(0.01 * math.sqrt(2 / 2000) / 2.94, rel=0.1)
+    assert e.snr_db < 10 and e.snr_feet_db > 40
+    e = estimate_step(feet, np.zeros(2000), FS, 10.0)            # exactly zero
+    assert e.transmissibility == 0.0 and math.isfinite(e.u_transmissibility)
+    with pytest.raises(ValueError, match="feet amplitude is zero"):
+        estimate_step(np.zeros(2000), feet, FS, 10.0)
