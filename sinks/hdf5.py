@@ -33,6 +33,11 @@ from protocols.records import (STATUSES, Event, ExposureSummary, RawBlock, Sessi
 from sinks import layout as L
 
 
+#: HDF5 file-format bounds: SWMR needs 1.10 structures; capping at 1.10 keeps the files readable
+#: by HDF5 1.10-1.14 tools (h5dump, MATLAB, Debian's hdf5-tools), which refuse "latest" (2.0).
+LIBVER = ("v110", "v110")
+
+
 class RecordingExistsError(FileExistsError):
     """The output file exists already; a recording is never overwritten."""
 
@@ -206,7 +211,7 @@ class HDF5Sink:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(self.path.name + ".partial")
         tmp.unlink(missing_ok=True)       # a leftover of a writer killed while creating
-        f = h5py.File(tmp, "x", libver="latest")
+        f = h5py.File(tmp, "x", libver=LIBVER)
         try:
             self._create_layout(f, s)
             f.swmr_mode = True

@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import shutil
+import subprocess
 import warnings
 
 import h5py
@@ -277,3 +279,32 @@ def test_exposures_today_mixed_folder(tmp_path):
     import datetime as dt
     with pytest.warns(UserWarning):
         assert [x.motion_s for x in exposures_today(tmp_path, "S02", dt.date(2026, 12, 14))] == [4.0]
+
+
+@pytest.mark.skipif(shutil.which("h5dump") is None or shutil.which("h5clear") is None,
+                    reason="hdf5-tools (h5dump, h5clear) not installed")
+def test_readable_by_hdf5_1_10_tools_and_h5clear(tmp_path):
+    """The format promise of docs/recording-format.md: HDF5 1.10 tools read the files (the
+    Debian hdf5-tools here are 1.10), and `h5clear -s` makes a killed writer's file readable
+    without SWMR."""
+    path = tmp_path / "rec.h5"
+    recs = list(synthetic_session(3))
+    write(path, recs)
+    out = subprocess.run(["h5dump", "-a", "/status", str(path)], capture_output=True, text=True,
+                         timeout=30)
+    assert out.returncode == 0 and '"completed' in out.stdout
+    out = subprocess.run(["h5dump", "-d", "/steps", str(path)], capture_output=True, text=True,
+                         timeout=30)
+    assert out.returncode == 0 and f"{recs[0].plan[2]['frequency_hz']:.6g}"[:5] in out.stdout
+    # a file left open for writing (as after kill -9): plain open refuses, h5clear repairs
+    live = tmp_path / "live.h5"
+    sink = write(live, recs[:-1], close=False)
+    copy = tmp_path / "copy.h5"
+    shutil.copyfile(live, copy)
+    sink.close()
+    with pytest.raises(OSError):
+        h5py.File(copy, "r")
+    assert read_recording(copy).status == "running"            # the reader needs no repair
+    assert subprocess.run(["h5clear", "-s", str(copy)], timeout=30).returncode == 0
+    with h5py.File(copy, "r") as f:
+        assert len(f["steps"]) == 3
