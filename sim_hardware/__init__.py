@@ -1,12 +1,27 @@
 """The simulated rig: a device behind real transports (pty serial, socketcand CAN on 127.0.0.1).
 
 ``SimRig`` runs in-process (tests), ``SimRigProcess`` runs ``wbv sim-rig`` as a subprocess.
-``FAULTS`` names the faults it can be given. See docs/sim-rig.md.
+``FAULTS`` names the faults it can be given. See docs/sim-rig.md. Names are imported lazily so
+that light parts (fault parsing, the process wrapper) do not pull in the physics.
 """
-from sim_hardware.faults import FAULTS, FaultSpec, FaultSpecError, make_fault, parse_fault
-from sim_hardware.params import RigParams
-from sim_hardware.process import SimRigProcess, SimRigProcessError
-from sim_hardware.rig import SimRig, SimRigError
+from __future__ import annotations
 
-__all__ = ["SimRig", "SimRigProcess", "SimRigProcessError", "SimRigError", "FAULTS", "FaultSpec",
-           "FaultSpecError", "make_fault", "parse_fault", "RigParams"]
+import importlib
+
+_EXPORTS = {
+    "SimRig": "sim_hardware.rig", "SimRigError": "sim_hardware.rig",
+    "SimRigProcess": "sim_hardware.process", "SimRigProcessError": "sim_hardware.process",
+    "FAULTS": "sim_hardware.faults", "FaultSpec": "sim_hardware.faults",
+    "FaultSpecError": "sim_hardware.faults", "make_fault": "sim_hardware.faults",
+    "parse_fault": "sim_hardware.faults", "RigParams": "sim_hardware.params",
+}
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'sim_hardware' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value

@@ -28,11 +28,14 @@ def add_parser(sub):
 
 
 def run(args) -> int:
-    from sim_hardware import SimRig, parse_fault
+    import math
 
-    faults = [parse_fault(f) for f in args.fault]
-    if not (args.speed > 0):
-        raise UserInputError(f"--speed: must be > 0 (got {args.speed})")
+    from sim_hardware.faults import parse_fault
+
+    if not (math.isfinite(args.speed) and 0 < args.speed <= 1000):
+        raise UserInputError(f"--speed: must be > 0 and <= 1000 (got {args.speed})")
+    faults = [parse_fault(f) for f in args.fault]          # all user input checked before the rig
+    from sim_hardware.rig import SimRig
     done = threading.Event()
 
     def on_signal(signum, frame):
