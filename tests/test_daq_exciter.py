@@ -290,8 +290,8 @@ class _PtyDevice:
 
 def test_over_a_real_pty_late_reply_is_not_taken_and_device_gone_is_typed():
     dev = _PtyDevice({b"*IDN?": IDN.strip(), b"FREQ?": b"10.000000", b"VOLT?": b"0.500000"},
-                     delays={b"FREQ?": 0.2})
-    ex = open_exciter(dev.path, timeout_s=0.1)    # late by 0.1 s, within the 0.4 s resync
+                     delays={b"FREQ?": 0.6})
+    ex = open_exciter(dev.path, timeout_s=0.3)    # late by 0.3 s, within the 1.2 s resync
     try:
         assert ex.identify() == IDN.strip().decode()
         with pytest.raises(DeviceTimeout):
