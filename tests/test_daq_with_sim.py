@@ -47,6 +47,7 @@ def test_identify_round_trips_and_aligned_blocks_of_both_nodes(rig):
     ex.set_amplitude(0.5)
     assert ex.frequency() == 8.0 and ex.amplitude() == 0.5
     assert ex.output_on() is False
+    ex.set_watchdog(30.0)                    # 1.5 s of wall time at --speed 20: no trip on a busy machine
     acq.start()
     quiet = acq.read_block(1000)
     assert quiet.first_sample == 0 and quiet.feet_m_s2.shape == quiet.head_m_s2.shape == (1000,)
