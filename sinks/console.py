@@ -141,7 +141,8 @@ class ConsoleSink:
         if e.kind == "rest":
             left = e.data.get("remaining_s", e.data.get("duration_s")) if isinstance(e.data, dict) else None
             countdown = f" — {left:.0f} s left" if isinstance(left, (int, float)) else ""
-            return f"  rest: {e.message}{countdown}"
+            msg = e.message if e.message.lower().startswith("rest") else f"rest: {e.message}"
+            return f"  {msg}{countdown}"
         return f"  {e.kind}: {e.message}"
 
     def _remaining_s(self, r: StepResult) -> float:

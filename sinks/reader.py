@@ -105,7 +105,8 @@ class Recording:
     def raw_window(self, first_sample: int, last_sample: int) -> tuple[np.ndarray, np.ndarray]:
         """(feet, head) m/s² of samples first_sample..last_sample inclusive (a step's window)."""
         self.load_raw()
-        sel = (self.sample_index() >= first_sample) & (self.sample_index() <= last_sample)
+        idx = self.sample_index()
+        sel = (idx >= first_sample) & (idx <= last_sample)
         return self.feet_m_s2[sel], self.head_m_s2[sel]
 
     def step_results(self) -> list[StepResult]:

@@ -76,7 +76,7 @@ def test_rest_fault_summary_and_path_last():
     lines = text.splitlines()
     assert "  rest: countdown — 20 s left" in lines
     assert "!!! FAULT at t 0:00:02: head sensor stuck [SensorFault] !!!" in lines
-    assert "  rest: rest 30 s — stand at ease — 30 s left" in lines
+    assert "  rest 30 s — stand at ease — 30 s left" in lines
     header = next(i for i, x in enumerate(lines) if x.split()[:2] == ["step", "f/Hz"])
     table = lines[header + 1:header + 5]
     steps = [r for r in recs if isinstance(r, StepResult)]
