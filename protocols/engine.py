@@ -137,6 +137,13 @@ class SweepEngine:
         self._stop_reason = why
         self._stop.set()
 
+    def interrupt(self) -> None:
+        """Ctrl-C, safe to call from a signal handler: abort at the next block (status aborted,
+        ``interrupted`` True). A handler setting a flag is more reliable than KeyboardInterrupt,
+        which Python may raise (and lose) inside a finaliser."""
+        self._interrupt_requested = True
+        self.request_stop("interrupted (Ctrl-C)")
+
     @property
     def rig_time_s(self) -> float:
         return self.samples / self.fs
@@ -159,6 +166,8 @@ class SweepEngine:
         except (SafetyFault, DaqError, OperatorAbort) as exc:
             self.status, self.reason = "aborted", f"{type(exc).__name__}: {exc}"
             self.fault_kind = getattr(exc, "kind", type(exc).__name__)
+            if getattr(self, "_interrupt_requested", False):
+                self.reason, self.interrupted, self.fault_kind = "interrupted (Ctrl-C)", True, "interrupt"
         except BaseException as exc:  # noqa: BLE001 - a bug: stop safely, then re-raise
             self.status, self.reason, bug = "failed", f"{type(exc).__name__}: {exc}", exc
             self.fault_kind = "exception"

@@ -377,13 +377,17 @@ def _run(opt, inp, cfg, speed, exposure_before, warning, out, sim) -> int:
 
 
 def _install_pause_signal(engine: SweepEngine):
-    """SIGUSR1 toggles pause/resume at the next step boundary."""
+    """SIGUSR1 toggles pause/resume at the next step boundary; SIGINT (Ctrl-C) and SIGTERM stop
+    the sweep safely at the next block (ramp-down, drive off, recording closed)."""
     try:
-        return signal.signal(signal.SIGUSR1, lambda *_: engine.toggle_pause())
+        return {signal.SIGUSR1: signal.signal(signal.SIGUSR1, lambda *_: engine.toggle_pause()),
+                signal.SIGINT: signal.signal(signal.SIGINT, lambda *_: engine.interrupt()),
+                signal.SIGTERM: signal.signal(signal.SIGTERM,
+                                              lambda *_: engine.request_stop("terminated (SIGTERM)"))}
     except ValueError:               # not in the main thread
         return None
 
 
 def _restore_signal(old) -> None:
-    if old is not None:
-        signal.signal(signal.SIGUSR1, old)
+    for sig, handler in (old or {}).items():
+        signal.signal(sig, handler)
