@@ -10,6 +10,7 @@ import select
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 
@@ -29,6 +30,22 @@ class SimRigProcess:
         self.proc: subprocess.Popen | None = None
         self.announcement: dict | None = None
         self.returncode: int | None = None
+        self._stderr = bytearray()
+        self._stderr_thread: threading.Thread | None = None
+
+    @property
+    def stderr_text(self) -> str:
+        """What the rig wrote on stderr so far (the last 64 KiB), read continuously so a chatty
+        rig can never block on a full pipe."""
+        return self._stderr.decode(errors="replace")
+
+    def _drain_stderr(self, stream) -> None:
+        while True:
+            chunk = stream.read1(4096) if hasattr(stream, "read1") else stream.read(4096)
+            if not chunk:
+                return
+            self._stderr += chunk
+            del self._stderr[:-65536]
 
     def __enter__(self) -> "SimRigProcess":
         self.start()
@@ -45,6 +62,9 @@ class SimRigProcess:
         self.proc = subprocess.Popen([self.python, "-m", "wbvcli", "sim-rig", *self.args],
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      stdin=subprocess.DEVNULL, start_new_session=True)
+        self._stderr_thread = threading.Thread(target=self._drain_stderr, args=(self.proc.stderr,),
+                                               name="sim-rig-stderr", daemon=True)
+        self._stderr_thread.start()
         deadline = time.monotonic() + self.start_timeout_s
         line = b""
         while not line.endswith(b"\n"):
@@ -56,8 +76,7 @@ class SimRigProcess:
             chunk = os.read(self.proc.stdout.fileno(), 65536)
             if not chunk:
                 self.stop()
-                err = self.proc.stderr.read().decode(errors="replace") if self.proc.stderr else ""
-                raise SimRigProcessError(f"sim-rig exited ({self.returncode}): {err.strip()}")
+                raise SimRigProcessError(f"sim-rig exited ({self.returncode}): {self.stderr_text.strip()}")
             line += chunk
         self.announcement = json.loads(line.decode())
         return self.announcement
@@ -81,6 +100,8 @@ class SimRigProcess:
                     pass
                 p.wait()
         self.returncode = p.returncode
+        if self._stderr_thread is not None:
+            self._stderr_thread.join(2.0)
         for f in (p.stdout, p.stderr):
             if f is not None:
                 f.close()
