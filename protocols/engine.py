@@ -561,7 +561,7 @@ class SweepEngine:
                 continue
             # the controller does not confirm: watch the platform itself stop (its watchdog
             # turns the drive off once the host falls silent); read up to the rig's 'now'
-            target = self._front_or_none() or (self.samples + self.n_block)
+            target = max(self._front_or_none() or 0, self.samples + 1)
             while stream_ok and self.samples < target and observed is None:
                 first = self.samples
                 rms = self._tail_block()
