@@ -21,6 +21,7 @@ and a sink closed without a session leaves no file.
 from __future__ import annotations
 
 import os
+import warnings
 import time
 from pathlib import Path
 from typing import Any
@@ -76,8 +77,10 @@ class HDF5Sink:
 
     # -- the Sink interface -------------------------------------------------------------------
     def handle(self, record: Any) -> None:
-        if self._closed:
-            raise RuntimeError(f"{self.path}: HDF5Sink.handle() after close()")
+        if self._closed:                  # a programming error; never break a fault path
+            warnings.warn(f"{self.path}: {type(record).__name__} after close() not recorded",
+                          RuntimeWarning, stacklevel=2)
+            return
         if isinstance(record, SessionStarted):
             if self._f is not None:
                 raise RuntimeError(f"{self.path}: a second SessionStarted for one recording")
@@ -169,7 +172,9 @@ class HDF5Sink:
     def _write_raw(self) -> None:
         if not self._raw:
             return
-        blocks, self._raw, self._raw_buffered = self._raw, [], 0
+        # idempotent: the buffer is dropped only once written, so an exception (KeyboardInterrupt
+        # between two HDF5 calls, a full disk) leaves it for the next write at the same rows
+        blocks = self._raw
         n0 = self._raw_rows
         total = sum(b[2].size for b in blocks)
         per_sample = {
@@ -196,6 +201,7 @@ class HDF5Sink:
             self._f["raw"].attrs.modify("first_sample", blocks[0][1].first_sample)
         self._rows["raw/blocks"] = nb + len(blocks)
         self._raw_rows = n0 + total
+        self._raw, self._raw_buffered = [], 0
         self._last_raw_wall = time.monotonic()
 
     def _flush(self) -> None:

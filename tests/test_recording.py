@@ -308,3 +308,52 @@ def test_readable_by_hdf5_1_10_tools_and_h5clear(tmp_path):
     assert subprocess.run(["h5clear", "-s", str(copy)], timeout=30).returncode == 0
     with h5py.File(copy, "r") as f:
         assert len(f["steps"]) == 3
+
+
+def test_interrupted_raw_write_is_redone(tmp_path):
+    """Ctrl-C (or a full disk) between two HDF5 calls of a raw write loses nothing: the buffer
+    is written again, at the same rows, by the next write."""
+    path = tmp_path / "rec.h5"
+    recs = list(synthetic_session(3))
+    sink = HDF5Sink(path, raw_min_wall_s=0.0)
+    real = None
+
+    class Flaky:
+        def __init__(self, ds):
+            self.ds, self.failed = ds, False
+
+        def __getattr__(self, name):
+            return getattr(self.ds, name)
+
+        def __setitem__(self, key, value):
+            if not self.failed:
+                self.failed = True
+                raise KeyboardInterrupt
+            self.ds[key] = value
+
+    interrupted = 0
+    for r in recs:
+        if real is None and sink._f is not None:
+            real = sink._ds["head"]
+            sink._ds["head"] = Flaky(real)
+        try:
+            sink.handle(r)
+        except KeyboardInterrupt:
+            interrupted += 1
+    sink.close()
+    assert interrupted == 1
+    rec = read_recording(path, load_raw=True)
+    blocks = [r for r in recs if isinstance(r, RawBlock)]
+    np.testing.assert_array_equal(rec.head_m_s2, np.concatenate([b.head_m_s2 for b in blocks]))
+    np.testing.assert_array_equal(rec.feet_m_s2, np.concatenate([b.feet_m_s2 for b in blocks]))
+    assert len(rec.blocks) == len(blocks) and len(rec.steps) == 3
+
+
+def test_handle_after_close_warns_and_records_nothing(tmp_path):
+    path = tmp_path / "rec.h5"
+    recs = list(synthetic_session(1))
+    sink = write(path, recs)
+    with pytest.warns(RuntimeWarning, match="after close"):
+        sink.handle(Event(9.0, "warning", "late"))
+    sink.close()                                               # a second close is harmless
+    assert "late" not in [e.message for e in read_recording(path).events]
