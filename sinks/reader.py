@@ -17,6 +17,7 @@ import ctypes.util
 import dataclasses
 import datetime as _dt
 import json
+import math
 import os
 import time
 import warnings
@@ -343,9 +344,11 @@ def next_step_index(path: str | Path) -> int:
 
 def exposures_today(out_dir: str | Path, subject_id: str,
                     date_utc: _dt.date | str) -> list[ExposureSummary]:
-    """The latest ExposureSummary (cumulative per session) of every recording in ``out_dir``
-    of ``subject_id`` started on the UTC day ``date_utc``, oldest first. Files that are not
-    readable recordings are skipped with a warning (never an exception)."""
+    """The exposure of every recording in ``out_dir`` of ``subject_id`` started on the UTC day
+    ``date_utc``, oldest first: the latest (cumulative) ExposureSummary of a finished session;
+    for an interrupted one (status running: its writer died, or is writing) the larger, field by
+    field, of that and :func:`exposure_from_raw` (the motion after its last summary counts too).
+    Files that are not readable recordings are skipped with a warning (never an exception)."""
     day = date_utc if isinstance(date_utc, _dt.date) else _dt.date.fromisoformat(str(date_utc)[:10])
     if isinstance(day, _dt.datetime):
         day = day.astimezone(_dt.timezone.utc).date() if day.tzinfo else day.date()
@@ -353,16 +356,37 @@ def exposures_today(out_dir: str | Path, subject_id: str,
     for p in sorted(Path(out_dir).glob("*.h5")):
         try:
             rec = read_recording(p)
+            if rec.subject_id != subject_id or _utc_day(rec.started_utc) != day:
+                continue
+            ex = rec.exposure[-1] if rec.exposure else None
+            if rec.interrupted or ex is None:
+                raw = exposure_from_raw(rec)
+                ex = raw if ex is None else ExposureSummary(
+                    *(max(a, b) for a, b in zip(dataclasses.astuple(ex), dataclasses.astuple(raw))))
         except Exception as exc:  # noqa: BLE001 - a bad file must not stop the scan
-            warnings.warn(f"skipping {exc}", stacklevel=2)
+            warnings.warn(f"skipping {exc}" if isinstance(exc, RecordingError)
+                          else f"skipping {p}: {type(exc).__name__}: {exc}", stacklevel=2)
             continue
-        if rec.subject_id != subject_id or _utc_day(rec.started_utc) != day:
-            continue
-        if not rec.exposure:
-            warnings.warn(f"{p}: no exposure figures recorded; not counted", stacklevel=2)
-            continue
-        found.append((_utc_time(rec.started_utc), rec.exposure[-1]))
+        found.append((_utc_time(rec.started_utc), ex))
     return [ex for _, ex in sorted(found, key=lambda item: item[0])]
+
+
+def exposure_from_raw(rec: Recording) -> ExposureSummary:
+    """This session's exposure computed from its raw feet (platform) signal: ISO 2631-1 Wk
+    weighting over every recorded sample (rests included: conservative), motion_s = time with a
+    drive on. The ``*_today`` fields are this session's own figures (other sessions unknown)."""
+    from protocols.exposure import EIGHT_HOURS_S, weighted
+    rec.load_raw()
+    fs = rec.sample_rate_hz
+    if rec.n_samples == 0:
+        return ExposureSummary(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    y = weighted(rec.feet_m_s2, fs)
+    energy = float(np.sum(y ** 2) / fs)                     # ∫ a_w² dt, m²/s³
+    motion_s = float(np.count_nonzero(rec.drive_v_peak > 0) / fs)
+    aw = math.sqrt(energy / motion_s) if motion_s > 0 else 0.0
+    a8 = math.sqrt(energy / EIGHT_HOURS_S)
+    vdv = float(np.sum(y ** 4) / fs) ** 0.25
+    return ExposureSummary(motion_s, aw, a8, vdv, a8, vdv)
 
 
 def _utc_time(iso: str) -> _dt.datetime | None:

@@ -357,3 +357,33 @@ def test_handle_after_close_warns_and_records_nothing(tmp_path):
         sink.handle(Event(9.0, "warning", "late"))
     sink.close()                                               # a second close is harmless
     assert "late" not in [e.message for e in read_recording(path).events]
+
+
+def test_exposure_of_an_interrupted_session_counts_its_raw_motion(tmp_path):
+    """A killed session's last ExposureSummary misses the motion after it; the scan takes the
+    larger of it and the exposure computed from the raw feet signal (ISO 2631-1 Wk)."""
+    from protocols.exposure import wk_gain
+    fs, f_hz, amp = 1000.0, 8.0, 2.94                   # 0.3 g peak at 8 Hz
+    recs = list(synthetic_session(1, status=""))
+    start = recs[0]
+    t = np.arange(int(20 * fs)) / fs                    # 20 s of motion, nothing else
+    feet = amp * np.sin(2 * np.pi * f_hz * t)
+    path = tmp_path / "killed.h5"
+    sink = HDF5Sink(path)
+    sink.handle(start)
+    for k in range(0, t.size, 100):
+        sink.handle(RawBlock(k, fs, feet[k:k + 100], feet[k:k + 100], 1.0, f_hz))
+        if k == 5000:                                   # a summary after 5 s, then killed
+            sink.handle(ExposureSummary(5.0, 1.0, 0.01, 0.5, 0.01, 0.5))
+    sink._write_raw()
+    sink._flush()
+    killed = tmp_path / "copy.h5"
+    shutil.copyfile(path, killed)                       # as kill -9 leaves it
+    sink.close()
+    path.unlink()
+    [got] = exposures_today(tmp_path, start.subject_id, start.started_utc)
+    aw = amp / math.sqrt(2) * float(wk_gain(f_hz))
+    assert got.motion_s == pytest.approx(20.0)
+    assert got.aw_m_s2_rms == pytest.approx(aw, rel=0.02)
+    assert got.a8_m_s2 == pytest.approx(aw * math.sqrt(20.0 / 28800.0), rel=0.02)
+    assert got.vdv_m_s175 == pytest.approx(aw * math.sqrt(2) * (3 * 20.0 / 8) ** 0.25, rel=0.03)

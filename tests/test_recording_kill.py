@@ -135,7 +135,8 @@ def test_reader_while_writer_alive(tmp_path):
         rec = read_recording(path)
         assert rec.status == "running" and rec.steps["index"].tolist() == [0, 1, 2, 3]
         got = exposures_today(tmp_path, "S01", "2026-12-14")
-        assert len(got) == 1 and got[0].motion_s == pytest.approx(1.5)   # step 3's summary comes after it
+        # step 3's ExposureSummary comes after it; the raw motion of step 3 counts all the same
+        assert len(got) == 1 and got[0].motion_s == pytest.approx(2.0)
         proc.stdin.write("\n")
         proc.stdin.flush()
         _wait_for(lines, "closed")
