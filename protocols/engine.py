@@ -60,8 +60,8 @@ class EngineOptions:
     level_fit_s: float = 0.2           # ... and at least this long
     max_level_updates: int = 6         # more updates than this: the loop failed (fault)
     resettle_max: int = 2              # re-convergences allowed when the level drifts while settling
-    converge_fraction: float = 0.5     # the loop converges to this fraction of the tolerance ...
-    resettle_fraction: float = 0.75    # ... and re-converges after settling beyond this fraction
+    converge_fraction: float = 0.6     # the loop converges to this fraction of the tolerance ...
+    resettle_fraction: float = 0.85    # ... and re-converges after settling beyond this fraction
     probe_drive_v_peak: float = 0.25   # loop check: drives probe and 2 x probe, V peak
     probe_fit_s: float = 0.5
     ramp_timeout_s: float = 2.0        # a ramp may take this much longer than slew predicts
@@ -324,7 +324,8 @@ class SweepEngine:
                 raise SafetyFault(f"level did not converge at {self.freq:g} Hz after {updates} "
                                   f"updates (feet {a:.3g} m/s² peak, target "
                                   f"{ctl.target_m_s2_peak:.3g})", "level_loop")
-            v = ctl.update(self.drive, a, first_max_ratio if updates == 0 else None)
+            trusted = a > 0.05 * ctl.target_m_s2_peak
+            v = ctl.update(self.drive, a, first_max_ratio if updates == 0 and trusted else None)
             if v > ctl.max_drive_v_peak * (1 + 1e-9):
                 raise SafetyFault(f"drive saturation: {v:.2f} V peak would be needed at "
                                   f"{self.freq:g} Hz (max drive {ctl.max_drive_v_peak:g} V)",
@@ -438,8 +439,9 @@ class SweepEngine:
 
     def _run_step(self, step: Any) -> None:
         f, target = step.frequency_hz, step.level_m_s2_peak
-        # converge to half the tolerance, so that slow drift while settling (the body's lightly
-        # damped modes load the platform) stays inside it; re-converge beyond 3/4 of it
+        # converge to 0.6 x the tolerance, so that slow drift while settling (the body's lightly
+        # damped modes load the platform, postural sway) stays inside it; re-converge beyond
+        # 0.85 x the tolerance
         ctl = LevelController(target, self.opt.converge_fraction * step.tolerance, self.max_drive)
         drift = LevelController(target, self.opt.resettle_fraction * step.tolerance, self.max_drive)
         frac = self.gains.probe_fraction(f)
@@ -448,7 +450,9 @@ class SweepEngine:
         self.event("step", f"step {step.index + 1}/{len(self.plan)}: {f:g} Hz", index=step.index,
                    frequency_hz=f)
         self._move_to(f, v)
-        updates, a = self._converge(ctl, self.opt.max_level_updates, first_max_ratio=2.0 / frac)
+        # the first update from the probe may go up to x20: it rests on a measurement at this
+        # frequency (refused below 5 % of the target: then the drive only doubles)
+        updates, a = self._converge(ctl, self.opt.max_level_updates, first_max_ratio=20.0)
         for _ in range(self.opt.resettle_max + 1):
             feet, _h, _ = self._run_for(step.settle_s, "settle", collect=True)
             a = fit_amplitude(feet, self.fs, f) if len(feet) >= self.fs / f else a

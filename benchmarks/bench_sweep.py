@@ -1,0 +1,111 @@
+"""Benchmark of a whole sweep on the simulated rig, through `wbv sweep` exactly as a user runs it.
+
+    python3 benchmarks/bench_sweep.py [--protocol standard] [--speed 20] [--subject ID]
+                                      [--sim-subject ID] [--seed N]
+
+Prints:
+* sweep speed: rig time of the session / wall time of the command (start-up included) and
+  rig time / wall time of the engine's run alone (from the recording's first to last sample);
+* level control: updates per step (median, max), level error over the measurement windows;
+* transmissibility error vs the rig subject's model response (the simulated rig's truth, sensors
+  at its default 40 dB SNR): magnitude %, phase °, per step max and median;
+* exposure time vs a minimum: motion time of the session against, per step, the settle time to
+  1 % (4.6 x the slowest decay time constant of the true model seen at the head, at least one
+  cycle) plus the dwell that reaches the protocol's target uncertainty at the measured SNR
+  (protocols.estimate.samples_for_uncertainty; without a target: the protocol's minimum dwell).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from model import build_model, load_subject, resolve_subject            # noqa: E402
+from protocols.estimate import samples_for_uncertainty                  # noqa: E402
+from protocols.plan import slowest_decay_s                              # noqa: E402
+from protocols.spec import load_protocol                                # noqa: E402
+from sinks.reader import read_recording                                 # noqa: E402
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--protocol", default="standard")
+    ap.add_argument("--speed", type=float, default=20.0)
+    ap.add_argument("--subject", default="us-50th-male")
+    ap.add_argument("--sim-subject", default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args()
+    sim_subject = a.sim_subject or a.subject
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "-m", "wbvcli", "sweep", "--subject", a.subject, "--protocol",
+               a.protocol, "--sim-subject", sim_subject, "--speed", f"{a.speed:g}", "--yes",
+               "--no-view", "--seed", str(a.seed), "--out", tmp]
+        t0 = time.monotonic()
+        proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
+        wall = time.monotonic() - t0
+        if proc.returncode != 0:
+            print(proc.stdout[-2000:], proc.stderr[-2000:])
+            print(f"sweep failed: exit {proc.returncode}")
+            return 1
+        path = Path(proc.stdout.strip().splitlines()[-1].split()[1])
+        rec = read_recording(path)
+        report(rec, a, wall, sim_subject)
+    return 0
+
+
+def report(rec, a, wall: float, sim_subject: str) -> None:
+    st = rec.steps
+    rig_s = rec.end.rig_time_s
+    print(f"protocol {a.protocol}, subject {a.subject} (rig: {sim_subject}), --speed {a.speed:g}, "
+          f"{len(st)} steps")
+    print(f"sweep speed: {rig_s:.1f} s rig time in {wall:.1f} s wall = {rig_s / wall:.1f}x real "
+          f"time (command incl. start-up; nominal {a.speed:g}x)")
+    upd = st["level_updates"]
+    err = np.abs(st["level_error_fraction"]) * 100
+    print(f"level control: updates per step median {np.median(upd):.1f}, max {upd.max()}, "
+          f"histogram {dict(zip(*np.unique(upd, return_counts=True)))}; level error over the "
+          f"measurement windows median {np.median(err):.2f} %, max {err.max():.2f} %")
+    truth = build_model(load_subject(resolve_subject(sim_subject)))
+    t_true = np.array([complex(truth.transmissibility(f, to="H")) for f in st["frequency_hz"]])
+    mag = (st["transmissibility"] / np.abs(t_true) - 1) * 100
+    ph = (st["phase_deg"] - np.degrees(np.angle(t_true)) + 180) % 360 - 180
+    worst = int(np.argmax(np.abs(mag)))
+    print(f"transmissibility vs the rig subject's model (sensor SNR 40 dB re 0.3 g): |T| error "
+          f"median {np.median(np.abs(mag)):.3f} %, max {np.abs(mag).max():.3f} % (at "
+          f"{st['frequency_hz'][worst]:g} Hz, |T| {abs(t_true[worst]):.3f}, head SNR "
+          f"{st['snr_db'][worst]:.1f} dB); phase error median {np.median(np.abs(ph)):.3f}°, "
+          f"max {np.abs(ph).max():.3f}°")
+    within = np.mean((np.abs(mag) <= 2) & (np.abs(ph) <= 2)) * 100
+    print(f"steps within 2 % and 2°: {within:.0f} %")
+    prot = load_protocol(a.protocol)
+    tau = slowest_decay_s(truth)
+    fs = rec.sample_rate_hz
+    minimum = 0.0
+    for f, snr_h, snr_f in zip(st["frequency_hz"], st["snr_db"], st["snr_feet_db"]):
+        settle = max(4.6 * tau, 1.0 / f)
+        if prot.measure.target_uncertainty is not None:
+            dwell = samples_for_uncertainty(prot.measure.target_uncertainty, float(snr_h), fs,
+                                            float(f), float(snr_f)) / fs
+        else:
+            dwell = max(prot.measure.cycles / f, prot.measure.seconds)
+        minimum += settle + dwell
+    motion = rec.end.exposure.motion_s if rec.end.exposure else float("nan")
+    settled = float(np.sum(st["settle_s"]))
+    measured = float(np.sum(st["measure_s"]))
+    print(f"exposure time: motion {motion:.1f} s (settle {settled:.1f} s + measure {measured:.1f} s "
+          f"+ level control and ramps {motion - settled - measured:.1f} s) vs minimum "
+          f"{minimum:.1f} s (settle to 1 % = 4.6 x {tau:.2f} s + dwell to the target uncertainty "
+          f"at the measured SNR) = {motion / minimum:.2f}x; session {rig_s:.1f} s incl. rests")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
