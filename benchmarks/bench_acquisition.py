@@ -7,8 +7,9 @@ Figures printed:
   the pace (achieved ≥ 95 % of requested);
 * serial command round-trip latency (``STAT?`` over the pty with pyserial), p50/p99.
 
-Receiver: ``daq.Acquisition`` (the lab's driver) when importable, else a plain python-can +
-numpy client. Usage: ``python benchmarks/bench_acquisition.py [--seconds 20] [--speeds 10,20,...]``.
+Receiver: ``daq.Acquisition`` (the lab's driver) when importable, else a plain python-can
+client. Usage: ``python benchmarks/bench_acquisition.py [--seconds 20] [--speeds 10,20,...]
+[--can socketcand|slcan]``.
 """
 from __future__ import annotations
 
@@ -121,6 +122,8 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=20.0, help="rig seconds received per speed")
     ap.add_argument("--speeds", default="10,20,30,40,60,80,100,150,200")
     ap.add_argument("--receiver", choices=("auto", "daq", "python-can"), default="auto")
+    ap.add_argument("--can", choices=("socketcand", "slcan"), default="socketcand",
+                    help="the rig's CAN transport (slcan: python-can reads it byte by byte)")
     args = ap.parse_args()
     use_daq = args.receiver == "daq"
     if args.receiver == "auto":
@@ -132,10 +135,10 @@ def main() -> int:
     recv = receive_with_daq if use_daq else receive_with_python_can
     best = None
     print(f"receiver: {'daq.Acquisition' if use_daq else 'python-can client'}; "
-          f"{args.seconds:g} rig s per speed; 2 nodes at 1 kHz (667 frames/s per 1x)")
+          f"CAN over {args.can}; {args.seconds:g} rig s per speed; 2 nodes at 1 kHz (667 frames/s per 1x)")
     print(f"{'speed':>6} {'achieved':>9} {'lost':>6} {'rx cpu':>7} {'rig cpu':>8}  (fraction of one core)")
     for speed in [float(s) for s in args.speeds.split(",")]:
-        with SimRigProcess(["--speed", speed]) as rig:
+        with SimRigProcess(["--speed", speed, "--can", args.can]) as rig:
             try:
                 rc0, rw0 = _proc_cpu_s(rig.pid), time.monotonic()
                 r = recv(rig.announcement, args.seconds)

@@ -1,5 +1,6 @@
 """SimRig: the simulated rig as a device behind real transports (a pty for the exciter
-controller, a socketcand server on 127.0.0.1 for the CAN bus), with its physics in rig time.
+controller; for the CAN bus a socketcand server on 127.0.0.1, or an slcan adapter on a second
+pty), with its physics in rig time.
 
 Rig time is the sample clock: it advances in blocks of ``BLOCK`` samples, paced against the
 wall clock at ``speed`` × real time (when the machine cannot keep up, rig time runs slower;
@@ -27,7 +28,8 @@ from sim_hardware.params import RigParams
 from sim_hardware.plant import OUT_DISP, OUT_FEET, OUT_HEAD, BlockStepper, build_continuous
 from sim_hardware.sensors import SensorChain
 from sim_hardware.serial_device import PtySerialDevice
-from sim_hardware.socketcand import RECORD_BYTES, SocketcandServer, format_frames
+from sim_hardware.slcan import SlcanDevice
+from sim_hardware.socketcand import SocketcandServer
 
 DEFAULT_SUBJECT = "us-50th-male"
 NODE_IDS = {"feet": 1, "head": 2}
@@ -35,6 +37,7 @@ NODE_MESSAGES = {"feet": "FEET_ACCEL", "head": "HEAD_ACCEL"}
 BLOCK = 15                  # samples per physics block (15 ms at 1 kHz)
 MAX_BATCH_BLOCKS = 40       # blocks computed per wake-up at most
 MIN_WAKE_S = 0.004          # wall time between wake-ups at least (batches blocks at high speed)
+CAN_TRANSPORTS = ("socketcand", "slcan")
 
 
 class SimRigError(ValueError):
@@ -56,7 +59,7 @@ class SimRig:
 
     def __init__(self, subject=None, speed: float = 1.0, seed: int = 0, faults=(),
                  sample_rate_hz: int = 1000, variant: int = 3, snr_db: float = 40.0,
-                 params: RigParams | None = None):
+                 params: RigParams | None = None, can_transport: str = "socketcand"):
         if not (isinstance(speed, (int, float)) and math.isfinite(speed) and 0 < speed <= 1000):
             raise SimRigError(f"speed: must be > 0 and <= 1000 (got {speed!r})")
         if isinstance(sample_rate_hz, bool) or not isinstance(sample_rate_hz, int) \
@@ -64,6 +67,9 @@ class SimRig:
             raise SimRigError(f"sample_rate_hz: must be an integer 100..10000 (got {sample_rate_hz!r})")
         if not (isinstance(snr_db, (int, float)) and math.isfinite(snr_db)):
             raise SimRigError(f"snr_db: must be a finite number (got {snr_db!r})")
+        if can_transport not in CAN_TRANSPORTS:
+            raise SimRigError(f"can_transport: must be one of {', '.join(CAN_TRANSPORTS)} (got {can_transport!r})")
+        self.can_transport = can_transport
         if isinstance(variant, bool) or variant not in model.VARIANTS:
             raise SimRigError(f"variant: must be one of {model.VARIANTS} (got {variant!r})")
         self.params = params or RigParams()
@@ -102,7 +108,7 @@ class SimRig:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._serial: PtySerialDevice | None = None
-        self._can: SocketcandServer | None = None
+        self._can: SocketcandServer | SlcanDevice | None = None
         self.announcement: dict | None = None
         self.failed: BaseException | None = None     # set if rig time stopped on an exception
 
@@ -113,7 +119,7 @@ class SimRig:
             return self.announcement
         self._serial = PtySerialDevice(self._serial_line, self._serial_silent, self._serial_garble,
                                        self._garbage)
-        self._can = SocketcandServer(self._can_frame)
+        self._can = (SocketcandServer if self.can_transport == "socketcand" else SlcanDevice)(self._can_frame)
         self._serial.start()
         self._can.start()
         self._thread = threading.Thread(target=self._run, name="sim-rig-clock", daemon=True)
@@ -259,7 +265,7 @@ class SimRig:
             t = self.rig_time_s
             if self._can is not None:
                 for fid, payload in replies:
-                    self._can.broadcast(format_frames(fid, np.array([t]), payload, len(payload)))
+                    self._can.send_frames(fid, np.array([t]), payload, len(payload))
 
     # -- rig time -------------------------------------------------------------------------------
     def _run(self) -> None:
@@ -336,21 +342,19 @@ class SimRig:
                     continue
                 _, sidx, payload = nd.pack(raw, clip, fault)
                 ts = (nd.start_sample + sidx) / self.fs
-                rec = np.frombuffer(format_frames(nd.layout.frame_id, ts, payload), dtype=np.uint8)
-                rec = rec.reshape(-1, RECORD_BYTES)
+                rec = np.frombuffer(payload, dtype=np.uint8).reshape(-1, 8)
                 if loss is not None and loss["node"] in ("all", name):
                     keep = self._rng_loss.random(rec.shape[0]) >= loss["rate"]
                     rec, ts = rec[keep], ts[keep]
-                recs.append(rec)
-                stamps.append(ts)
+                recs.append((np.full(ts.size, nd.layout.frame_id), ts, rec))
             self.sample = first + n
             # sent under the lock, so a STATUS answer to STOP can never overtake older frames
             bus = self._can
             if bus is None:
                 return
             for fid, payload in idle_status:
-                bus.broadcast(format_frames(fid, np.array([t0]), payload, len(payload)))
-            if recs:
-                allrec = np.concatenate(recs)
-                order = np.argsort(np.concatenate(stamps), kind="stable")
-                bus.broadcast(allrec[order].tobytes())
+                bus.send_frames(fid, np.array([t0]), payload, len(payload))
+            if recs:                                     # both nodes interleaved in time order
+                ids, ts, data = (np.concatenate(x) for x in zip(*recs))
+                order = np.argsort(ts, kind="stable")
+                bus.send_frames(ids[order], ts[order], data[order].tobytes())

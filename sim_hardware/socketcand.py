@@ -40,26 +40,42 @@ def _digits(values: np.ndarray, width: int) -> np.ndarray:
     return ((values[:, None] // p[None, :]) % 10 + 48).astype(np.uint8)
 
 
-def format_frames(can_id: int, timestamps_s: np.ndarray, payloads: bytes, dlc: int = 8) -> bytes:
+def hex_digits(values: np.ndarray, width: int) -> np.ndarray:
+    """(n, width) upper-case ASCII hex digits of non-negative integers, zero-padded."""
+    shifts = 4 * np.arange(width - 1, -1, -1)
+    return _HEX[(np.asarray(values, dtype=np.int64)[:, None] >> shifts[None, :]) & 15]
+
+
+def hex_bytes(data: np.ndarray) -> np.ndarray:
+    """(n, 2·dlc) ASCII hex of (n, dlc) uint8 payloads."""
+    out = np.empty((data.shape[0], 2 * data.shape[1]), dtype=np.uint8)
+    out[:, 0::2] = _HEX[data >> 4]
+    out[:, 1::2] = _HEX[data & 15]
+    return out
+
+
+def format_frames(can_id, timestamps_s: np.ndarray, payloads: bytes, dlc: int = 8) -> bytes:
     """socketcand ``< frame ID SECONDS.MICROS DATAHEX >`` records for consecutive ``dlc``-byte
-    payloads, each left-padded with spaces to 64 bytes (built with numpy, no loop per frame)."""
+    payloads (``can_id`` one id or one per frame), each left-padded with spaces to 64 bytes
+    (built with numpy, no loop per frame)."""
     us = np.rint(np.atleast_1d(np.asarray(timestamps_s, dtype=float)) * 1e6).astype(np.int64)
     n = us.size
-    data = np.frombuffer(payloads, dtype=np.uint8).reshape(n, dlc)
-    hexd = np.empty((n, 2 * dlc), dtype=np.uint8)
-    hexd[:, 0::2] = _HEX[data >> 4]
-    hexd[:, 1::2] = _HEX[data & 15]
+    ids = np.broadcast_to(np.asarray(can_id, dtype=np.int64), (n,))
+    hexd = hex_bytes(np.frombuffer(payloads, dtype=np.uint8).reshape(n, dlc))
+    idd = hex_digits(ids, 3)
     secs, micros = us // 1_000_000, us % 1_000_000
     width = np.maximum(1, np.floor(np.log10(np.maximum(secs, 1))).astype(np.int64) + 1)
     out = np.full((n, RECORD_BYTES), ord(" "), dtype=np.uint8)
-    head = f"< frame {can_id:03X} ".encode("ascii")
+    head = b"< frame "
     for w in np.unique(width).tolist():          # one group per number of second digits
         rows = np.nonzero(width == w)[0]
-        body = len(head) + w + 1 + 6 + 1 + 2 * dlc + 2
+        body = len(head) + 4 + w + 1 + 6 + 1 + 2 * dlc + 2
         p = RECORD_BYTES - body
         blk = out[rows]
         blk[:, p:p + len(head)] = np.frombuffer(head, dtype=np.uint8)
         p += len(head)
+        blk[:, p:p + 3] = idd[rows]
+        p += 4
         blk[:, p:p + w] = _digits(secs[rows], w)
         p += w
         blk[:, p] = ord(".")
@@ -102,6 +118,11 @@ class SocketcandServer:
         self._running = False
         self._thread = threading.Thread(target=self._run, name="sim-socketcand", daemon=True)
         self.dropped_bytes = 0
+
+    def send_frames(self, can_ids, timestamps_s: np.ndarray, payloads: bytes, dlc: int = 8) -> None:
+        """Put frames on the bus (in the order given; timestamps = rig time, s)."""
+        if len(payloads):
+            self.broadcast(format_frames(can_ids, timestamps_s, payloads, dlc))
 
     def bus_kwargs(self) -> dict:
         return {"interface": "socketcand", "channel": self.channel, "host": "127.0.0.1",

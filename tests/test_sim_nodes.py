@@ -71,3 +71,32 @@ def test_node_commands_are_answered_and_idle_nodes_report(nodes):
     st = statuses(n, 0.5)
     per_node = sum(1 for s in st if s["id"] == 0x701)
     assert 10 <= per_node <= 25, per_node
+
+
+@pytest.mark.timeout(60)
+def test_slcan_transport_streams_both_nodes_to_python_can_slcan():
+    """The same nodes behind an slcan adapter on a pty (python-can's `slcan` interface)."""
+    from test_sim_client import Exciter, sine_fit
+
+    rig = SimRig(speed=2, seed=4, can_transport="slcan")
+    ann = rig.start()
+    assert ann["can"]["interface"] == "slcan" and ann["can"]["channel"].startswith("/dev/")
+    ex, n = Exciter(ann["serial_port"]), Nodes(ann)
+    try:
+        for line in ("SYST:WDOG 0", "VOLT:SLEW 20", "FREQ 8", "VOLT 0.5", "OUTP ON"):
+            ex.ok(line)
+        while float(ex.ask("VOLT:ACT?")) != 0.5:
+            time.sleep(0.01)
+        n.start()
+        r = n.read(4000, timeout_s=20)
+        n.stop()
+        assert r["feet"]["got"].all() and r["head"]["got"].all()
+        feet = r["feet"]["a"][2000:4000]
+        predicted = 0.5 * abs(rig.truth()["response_per_volt"](8.0)[0, 0])
+        assert abs(sine_fit(feet, 8.0, FS)) == pytest.approx(predicted, rel=0.03)
+        assert rig.truth()["can_dropped_bytes"] == 0
+    finally:
+        ex.ask("ABOR")
+        n.close()
+        ex.close()
+        rig.stop()

@@ -23,6 +23,9 @@ def add_parser(sub):
     p.add_argument("--variant", type=int, default=3, help="body model variant (default 3)")
     p.add_argument("--snr-db", type=float, default=40.0, dest="snr_db",
                    help="sensor SNR in dB relative to a 0.3 g feet sine (default 40)")
+    p.add_argument("--can", choices=("socketcand", "slcan"), default="socketcand", dest="can_transport",
+                   help="CAN transport: socketcand on 127.0.0.1 (default, fast) or an slcan adapter "
+                   "on a pty (python-can's slcan client manages about 4x real time)")
     p.set_defaults(func=run)
     return p
 
@@ -43,7 +46,8 @@ def run(args) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     rig = SimRig(subject=args.subject, speed=args.speed, seed=args.seed, faults=faults,
-                 sample_rate_hz=args.sample_rate_hz, variant=args.variant, snr_db=args.snr_db)
+                 sample_rate_hz=args.sample_rate_hz, variant=args.variant, snr_db=args.snr_db,
+                 can_transport=args.can_transport)
     try:
         ann = rig.start()
         sys.stdout.write(json.dumps(ann) + "\n")
