@@ -163,11 +163,15 @@ class SimRig:
         return self.sample / self.fs
 
     # -- test API -------------------------------------------------------------------------------
-    def inject(self, name: str, **params) -> None:
-        """Make fault ``name`` (see FAULTS) active now, with keyword parameters."""
-        spec = make_fault(name, **params)
+    def inject(self, name: str, at_s: float | None = None, **params) -> None:
+        """Make fault ``name`` (see FAULTS) active now, or at rig time ``at_s`` (s), with its
+        keyword parameters."""
+        spec = make_fault(name, at_s=0.0 if at_s is None else at_s, **params)
         with self._lock:
-            self._activate(spec)
+            if at_s is None or at_s <= self.rig_time_s:
+                self._activate(spec)
+            else:
+                self._schedule = sorted(self._schedule + [spec], key=lambda f: f.at_s)
 
     def clear(self, name: str) -> None:
         """End fault ``name`` (E-stop: the button is released; latched trips stay until *CLS)."""
