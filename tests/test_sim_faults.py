@@ -57,15 +57,16 @@ def wait_rig(rig, seconds: float) -> None:
 def test_watchdog_turns_output_off_when_host_falls_silent():
     """`wbv sim-rig` in its own process; the host stops talking; the stream shows the drive gone
     within the watchdog time of rig time (counted on the nodes' sample clock)."""
-    with SimRigProcess(["--speed", SPEED]) as proc:
+    speed = 5                                  # 1 s of watchdog = 0.2 s of wall time
+    with SimRigProcess(["--speed", speed]) as proc:
         ex, nodes = Exciter(proc.announcement["serial_port"]), Nodes(proc.announcement)
         try:
-            drive_on(ex, 10.0, 1.0, wdog_s=0.5)
-            nodes.start()                                   # last serial command was just now
-            r = nodes.read(3000, timeout_s=20)
+            drive_on(ex, 10.0, 1.0, wdog_s=1.0)
+            nodes.start()                                   # last serial command was just before
+            r = nodes.read(3500, timeout_s=20)
             feet = r["feet"]["a"]
             before = amplitude(feet[:300], 10.0)            # 0.0-0.3 s
-            after = amplitude(feet[1500:2500], 10.0)        # 1.5-2.5 s
+            after = amplitude(feet[2000:3500], 10.0)        # 2.0-3.5 s
             assert before > 1.0 and after < 0.05 * before, (before, after)
             stat = int(ex.ask("STAT?"))
             assert stat & (S.WATCHDOG | S.TRIPPED) == S.WATCHDOG | S.TRIPPED
@@ -83,16 +84,17 @@ def test_watchdog_turns_output_off_when_host_falls_silent():
 
 @pytest.mark.timeout(60)
 def test_cli_fault_estop_at_time_and_can_loss():
-    with SimRigProcess(["--speed", 4, "--fault", "estop@3", "--fault", "can_loss:rate=0.05"]) as proc:
+    t_estop = 6.0                              # rig s; at 4x the client has 1.5 s wall to get going
+    with SimRigProcess(["--speed", 4, "--fault", f"estop@{t_estop:g}", "--fault", "can_loss:rate=0.05"]) as proc:
         ex, nodes = Exciter(proc.announcement["serial_port"]), Nodes(proc.announcement)
         try:
             drive_on(ex, 20.0, 1.0)
             assert int(ex.ask("STAT?")) & S.ESTOP == 0
             nodes.start()
-            r = nodes.read(4500, timeout_s=20)["feet"]
+            r = nodes.read(8000, timeout_s=20)["feet"]
             t_frame = r["t"]                          # rig time of each frame (NaN if lost)
-            k = np.nanargmin(np.abs(t_frame - 3.0))   # the frame at rig time 3 s
-            assert np.isnan(t_frame[k]) or abs(t_frame[k] - 3.0) < 0.01
+            k = np.nanargmin(np.abs(t_frame - t_estop))   # the frame at the E-stop's rig time
+            assert abs(t_frame[k] - t_estop) < 0.01 and k > 300
             a = r["a"]
             i3 = 3 * k
             pre = a[max(0, i3 - 600):i3 - 100]
@@ -164,7 +166,8 @@ def test_overtravel_injected(rig, wire):
 @pytest.mark.timeout(30)
 def test_serial_silence_then_watchdog_trips(rig, wire):
     ex, nodes = wire
-    drive_on(ex, 10.0, 1.0, wdog_s=0.5)
+    drive_on(ex, 10.0, 1.0)
+    ex.ok("SYST:WDOG 0.5")
     rig.inject("serial_silence")
     ex.ser.timeout = 0.3
     with pytest.raises(TimeoutError):

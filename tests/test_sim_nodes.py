@@ -66,11 +66,13 @@ def test_node_commands_are_answered_and_idle_nodes_report(nodes):
     st = statuses(n, 0.3)
     assert any(s["id"] == 0x702 and s["error"] == 1 for s in st)
     assert any(s["id"] == 0x701 and s["sample_rate_hz"] == FS and s["error"] == 0 for s in st)
-    # idle: a STATUS once per second of rig time (40x: 40 per wall second per node)
+    # idle: a STATUS once per second of rig time (40x: about 20 in half a wall second)
     n.drain()
+    t0 = rig.rig_time_s
     st = statuses(n, 0.5)
+    t1 = rig.rig_time_s
     per_node = sum(1 for s in st if s["id"] == 0x701)
-    assert 10 <= per_node <= 25, per_node
+    assert abs(per_node - (t1 - t0)) <= 2 and per_node >= 5, (per_node, t1 - t0)
 
 
 @pytest.mark.timeout(60)
