@@ -119,6 +119,7 @@ class SweepEngine:
         self.fault_kind = ""
         self._pause = threading.Event()
         self._stop = threading.Event()
+        self.noise_m_s2_peak = 0.0        # feet fit amplitude with the drive off (loop check)
         self.startup_warnings: list[str] = []     # emitted as Events right after SessionStarted
 
     # ------------------------------------------------------------------ public API
@@ -324,7 +325,7 @@ class SweepEngine:
                 raise SafetyFault(f"level did not converge at {self.freq:g} Hz after {updates} "
                                   f"updates (feet {a:.3g} m/s² peak, target "
                                   f"{ctl.target_m_s2_peak:.3g})", "level_loop")
-            trusted = a > 0.05 * ctl.target_m_s2_peak
+            trusted = a > max(0.01 * ctl.target_m_s2_peak, 5.0 * self.noise_m_s2_peak)
             v = ctl.update(self.drive, a, first_max_ratio if updates == 0 and trusted else None)
             if v > ctl.max_drive_v_peak * (1 + 1e-9):
                 raise SafetyFault(f"drive saturation: {v:.2f} V peak would be needed at "
@@ -374,6 +375,7 @@ class SweepEngine:
         self.freq = f
         feet, _h, _ = self._run_for(fit_s, "idle", collect=True)
         noise = fit_amplitude(feet, self.fs, f)
+        self.noise_m_s2_peak = noise
         p1 = min(self.opt.probe_drive_v_peak, 0.1 * self.max_drive)
         amps = []
         for v in (p1, 2 * p1):
@@ -451,7 +453,8 @@ class SweepEngine:
                    frequency_hz=f)
         self._move_to(f, v)
         # the first update from the probe may go up to x20: it rests on a measurement at this
-        # frequency (refused below 5 % of the target: then the drive only doubles)
+        # frequency (unless the probe's level is below 1 % of the target or 5x the noise
+        # measured in the loop check: then the drive only doubles)
         updates, a = self._converge(ctl, self.opt.max_level_updates, first_max_ratio=20.0)
         for _ in range(self.opt.resettle_max + 1):
             feet, _h, _ = self._run_for(step.settle_s, "settle", collect=True)
