@@ -82,7 +82,7 @@ class Outcome:
     after: dict              # controller state queried after the run (before closing)
 
 
-def run_in_process(tmp: Path, protocol: Path, *, speed: float = 20.0, subject="us-50th-male",
+def run_in_process(tmp: Path, protocol: Path, *, speed: float = 10.0, subject="us-50th-male",
                    sim_subject=None, faults=(), hook: Callable[[Any, SweepEngine, SimRig], None] | None = None,
                    after_run: Callable[[Any, SimRig], dict] | None = None, seed: int = 0) -> Outcome:
     sim = SimRig(subject=str(resolve_subject(sim_subject or subject)), speed=speed, seed=seed,
