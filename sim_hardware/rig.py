@@ -313,7 +313,8 @@ class SimRig:
             for nd in self.nodes.values():
                 if not (nd.streaming or nd.pending_start) and not nd.stopped_fault \
                         and t0 - nd.last_status_s >= p.status_idle_period_s:
-                    nd.last_status_s = t0
+                    period = p.status_idle_period_s     # exact mean rate, no burst after a pause
+                    nd.last_status_s = t0 if t0 - nd.last_status_s > 2 * period else nd.last_status_s + period
                     idle_status.append(nd.status_payload(self.sensors[nd.name].fault))
         outs = []
         gain, vs, lim = p.amp_gain_A_per_V, p.amp_saturation_v, p.max_displacement_m_peak

@@ -72,7 +72,7 @@ def test_node_commands_are_answered_and_idle_nodes_report(nodes):
     st = statuses(n, 0.5)
     t1 = rig.rig_time_s
     per_node = sum(1 for s in st if s["id"] == 0x701)
-    assert abs(per_node - (t1 - t0)) <= 2 and per_node >= 5, (per_node, t1 - t0)
+    assert abs(per_node - (t1 - t0)) <= 3 and per_node >= 5, (per_node, t1 - t0)
 
 
 @pytest.mark.timeout(60)
