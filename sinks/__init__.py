@@ -4,7 +4,9 @@
 - :mod:`sinks.reader`: ``read_recording``, ``records`` (replay), ``completed_steps``,
   ``next_step_index`` (resume), ``exposures_today``; ``RecordingError``.
 - :mod:`sinks.console`: ``ConsoleSink(stream)`` prints progress; ``print_recording_path``.
-- :mod:`sinks.layout`: the names and HDF5 types shared by writer and reader.
+- :mod:`sinks.layout`: the names and HDF5 types shared by writer and reader;
+  :mod:`sinks.h5open` (safe read-only opening), :mod:`sinks.h5tree` (plain data as HDF5),
+  :mod:`sinks.history` (resume chains, today's exposure; re-exported by sinks.reader).
 - :mod:`sinks.synthetic`: a synthetic session of records for tests and benchmarks.
 
 Modules are imported on use, so ``import sinks`` stays cheap and an optional sink's missing

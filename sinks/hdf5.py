@@ -32,6 +32,7 @@ import numpy as np
 from protocols.records import (STATUSES, Event, ExposureSummary, RawBlock, SessionEnded,
                                SessionStarted, StepResult)
 from sinks import layout as L
+from sinks.h5tree import write_columns, write_tree
 
 
 #: HDF5 file-format bounds: SWMR needs 1.10 structures; capping at 1.10 keeps the files readable
@@ -281,7 +282,7 @@ class HDF5Sink:
         source("subject", s.subject_source, subject_id=s.subject_id)
         model = f["subject"].create_group("model")
         model.create_dataset("parameters_json", data=L.to_json(s.model_parameters), dtype=L.VSTR)
-        _write_tree(model, s.model_parameters)
+        write_tree(model, s.model_parameters)
         source("protocol", s.protocol_source, name=s.protocol_name)
         rig = source("rig", s.rig_source, identity=s.rig_identity)
         if s.sim_truth is not None:
@@ -289,54 +290,4 @@ class HDF5Sink:
         plan = f.create_group("plan")
         plan.create_dataset("steps_json", data=L.to_json(list(s.plan)), dtype=L.VSTR)
         plan.attrs["n_steps"] = np.int64(len(s.plan))
-        _write_columns(plan, s.plan)
-
-
-def _write_tree(group: h5py.Group, tree: dict[str, Any]) -> None:
-    """Convenience copies of a nested dict (the JSON next to it is the truth): numbers and
-    numeric lists as datasets, strings as attributes, dicts as groups, lists of strings as
-    string datasets, lists of dicts as a group of columns (see :func:`_write_columns`)."""
-    for key, value in tree.items():
-        name = str(key).replace("/", "_") or "_"
-        if isinstance(value, dict):
-            _write_tree(group.create_group(name), value)
-        elif isinstance(value, str):
-            group.attrs[name] = value
-        elif isinstance(value, (list, tuple)) and value and all(isinstance(v, dict) for v in value):
-            _write_columns(group.create_group(name), value)
-        elif isinstance(value, (list, tuple)) and value and all(isinstance(v, str) for v in value):
-            group.create_dataset(name, data=list(value), dtype=L.VSTR)
-        else:
-            arr = _numeric(value if isinstance(value, (list, tuple)) else [value])
-            if arr is not None:
-                group.create_dataset(name, data=arr if isinstance(value, (list, tuple)) else arr[0])
-
-
-def _numeric(values: Any) -> np.ndarray | None:
-    """Numbers (None -> NaN; bools -> 0/1) as an array, or None if they are not all numbers."""
-    vals = list(values)
-    if not vals or not all(v is None or isinstance(v, (bool, int, float, np.number)) for v in vals):
-        return None
-    if all(v is None for v in vals):
-        return None
-    if all(isinstance(v, (bool, np.bool_)) for v in vals):
-        return np.asarray(vals, dtype=np.int8)
-    if all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in vals):
-        return np.asarray(vals, dtype=np.int64)
-    return np.asarray([np.nan if v is None else float(v) for v in vals], dtype=np.float64)
-
-
-def _write_columns(group: h5py.Group, rows: Any) -> None:
-    """A list of dicts as one dataset per key that every row has: numbers (None -> NaN,
-    bools -> 0/1) or strings; other values only in the JSON."""
-    rows = list(rows)
-    if not rows:
-        return
-    for key in [k for k in rows[0] if all(k in r for r in rows)]:
-        values = [r[key] for r in rows]
-        name = str(key).replace("/", "_") or "_"
-        arr = _numeric(values)
-        if arr is not None:
-            group.create_dataset(name, data=arr)
-        elif all(isinstance(v, str) for v in values):
-            group.create_dataset(name, data=values, dtype=L.VSTR)
+        write_columns(plan, s.plan)

@@ -12,15 +12,8 @@ shortest, and table rows with ``seq == 0`` are ignored (see :mod:`sinks.layout`)
 """
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import dataclasses
-import datetime as _dt
 import json
-import math
-import os
-import time
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
@@ -31,12 +24,10 @@ import numpy as np
 from protocols.records import (Event, ExposureSummary, RawBlock, SessionEnded, SessionStarted,
                                StepResult)
 from sinks import layout as L
+from sinks.h5open import RecordingError, open_h5
 
-
-class RecordingError(Exception):
-    """Not a wbvlab recording, unreadable, or of a newer format version. One line."""
-
-    user_error = True
+__all__ = ["Recording", "RecordingError", "read_recording", "records", "open_h5",
+           "completed_steps", "next_step_index", "exposures_today", "exposure_from_raw"]
 
 
 @dataclass
@@ -124,79 +115,6 @@ class Recording:
             model_parameters=self.model_parameters, plan=self.plan,
             rig_identity=a.get("rig_identity", ""), sim_truth=self.sim_truth,
             resumed_from=a.get("resumed_from") or None, first_step_index=self.first_step_index)
-
-
-def open_h5(path: str | Path) -> h5py.File:
-    """Open read-only. A file still (or last) open for SWMR writing, which plain read-only
-    refuses, is opened with SWMR read, after checking it is not truncated (HDF5's SWMR reader
-    skips that check and then retries damaged metadata for minutes)."""
-    p = Path(path)
-    if not p.is_file():
-        raise RecordingError(f"{p}: no such recording file")
-    try:
-        return h5py.File(p, "r")
-    except OSError as exc:
-        reason = _first_line(exc)
-        if "already open for write" not in str(exc):
-            raise RecordingError(f"{p}: not a readable HDF5 file ({reason})") from None
-    _refuse_truncated(p)
-    try:
-        return _open_swmr(p)
-    except OSError as exc:
-        raise RecordingError(f"{p}: not a readable HDF5 file ({_first_line(exc)})") from None
-
-
-def _first_line(exc: BaseException) -> str:
-    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-
-
-def _refuse_truncated(p: Path, attempts: int = 5) -> None:
-    """RecordingError if the file is shorter than the end-of-file its superblock (v2/v3, the
-    only ones SWMR writes) records; retried briefly, as a live writer may be extending it."""
-    for attempt in range(attempts):
-        with open(p, "rb") as fh:
-            head = fh.read(64)
-            size = os.fstat(fh.fileno()).st_size
-        if head[:8] != b"\x89HDF\r\n\x1a\n" or head[8] not in (2, 3):
-            return                                  # other layouts: left to HDF5 itself
-        o = head[9]
-        stored_eof = int.from_bytes(head[12 + 2 * o:12 + 3 * o], "little")
-        if size >= stored_eof:
-            return
-        time.sleep(0.02 * (attempt + 1))
-    raise RecordingError(f"{p}: truncated file ({size} of {stored_eof} bytes); an incomplete "
-                         "copy? copy it again from the original")
-
-
-_READ_ATTEMPTS = 16         # SWMR metadata read attempts (HDF5's default 100 waits for minutes)
-
-
-def _open_swmr(p: Path) -> h5py.File:
-    fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
-    _limit_read_attempts(fapl)
-    fid = h5py.h5f.open(os.fsencode(p), h5py.h5f.ACC_RDONLY | h5py.h5f.ACC_SWMR_READ, fapl=fapl)
-    return h5py.File(fid)
-
-
-def _limit_read_attempts(fapl: Any) -> None:
-    """H5Pset_metadata_read_attempts through ctypes on h5py's own libhdf5 (h5py does not
-    expose it); silently skipped where that library cannot be found."""
-    global _set_attempts
-    if _set_attempts is None:
-        _set_attempts = False
-        try:
-            libs = Path(h5py.__file__).resolve().parent.parent / "h5py.libs"
-            cands = sorted(libs.glob("libhdf5-*.so*")) or [ctypes.util.find_library("hdf5")]
-            fn = ctypes.CDLL(str(cands[0])).H5Pset_metadata_read_attempts
-            fn.argtypes, fn.restype = [ctypes.c_int64, ctypes.c_uint], ctypes.c_int
-            _set_attempts = fn
-        except (OSError, AttributeError, IndexError, TypeError):
-            pass
-    if _set_attempts:
-        _set_attempts(fapl.id, _READ_ATTEMPTS)
-
-
-_set_attempts: Any = None
 
 
 def _json(f: h5py.File, name: str, default: Any) -> Any:
@@ -310,94 +228,6 @@ def records(path: str | Path, *, max_block_samples: int | None = None) -> Iterat
         yield value
 
 
-def _chain(path: Path) -> Iterator[Recording]:
-    """This recording, then the one it resumed from, and so on (missing links end the chain)."""
-    seen: set[Path] = set()
-    p: Path | None = Path(path)
-    while p is not None and p.resolve() not in seen:
-        seen.add(p.resolve())
-        rec = read_recording(p)
-        yield rec
-        nxt = rec.resumed_from
-        p = None
-        if nxt:
-            for cand in (Path(nxt), Path(path).parent / Path(nxt).name):
-                if cand.is_file():
-                    p = cand
-                    break
-            else:
-                warnings.warn(f"{rec.path}: resumed from {nxt}, which is not found", stacklevel=3)
-
-
-def completed_steps(path: str | Path, *, follow_chain: bool = True) -> set[int]:
-    """Plan indices completed in this recording (and in those it resumed from)."""
-    chain = _chain(Path(path)) if follow_chain else iter([read_recording(path)])
-    return {int(i) for rec in chain for i in rec.steps["index"]}
-
-
-def next_step_index(path: str | Path) -> int:
-    """Plan index a resume of ``path`` starts at: after the last completed step of the chain,
-    or this recording's first step when none was completed."""
-    done = completed_steps(path)
-    return max(done) + 1 if done else read_recording(path).first_step_index
-
-
-def exposures_today(out_dir: str | Path, subject_id: str,
-                    date_utc: _dt.date | str) -> list[ExposureSummary]:
-    """The exposure of every recording in ``out_dir`` of ``subject_id`` started on the UTC day
-    ``date_utc``, oldest first: the latest (cumulative) ExposureSummary of a finished session;
-    for an interrupted one (status running: its writer died, or is writing) the larger, field by
-    field, of that and :func:`exposure_from_raw` (the motion after its last summary counts too).
-    Files that are not readable recordings are skipped with a warning (never an exception)."""
-    day = date_utc if isinstance(date_utc, _dt.date) else _dt.date.fromisoformat(str(date_utc)[:10])
-    if isinstance(day, _dt.datetime):
-        day = day.astimezone(_dt.timezone.utc).date() if day.tzinfo else day.date()
-    found: list[tuple[Any, ExposureSummary]] = []
-    for p in sorted(Path(out_dir).glob("*.h5")):
-        try:
-            rec = read_recording(p)
-            if rec.subject_id != subject_id or _utc_day(rec.started_utc) != day:
-                continue
-            ex = rec.exposure[-1] if rec.exposure else None
-            if rec.interrupted or ex is None:
-                raw = exposure_from_raw(rec)
-                ex = raw if ex is None else ExposureSummary(
-                    *(max(a, b) for a, b in zip(dataclasses.astuple(ex), dataclasses.astuple(raw))))
-        except Exception as exc:  # noqa: BLE001 - a bad file must not stop the scan
-            warnings.warn(f"skipping {exc}" if isinstance(exc, RecordingError)
-                          else f"skipping {p}: {type(exc).__name__}: {exc}", stacklevel=2)
-            continue
-        found.append((_utc_time(rec.started_utc), ex))
-    return [ex for _, ex in sorted(found, key=lambda item: item[0])]
-
-
-def exposure_from_raw(rec: Recording) -> ExposureSummary:
-    """This session's exposure computed from its raw feet (platform) signal: ISO 2631-1 Wk
-    weighting over every recorded sample (rests included: conservative), motion_s = time with a
-    drive on. The ``*_today`` fields are this session's own figures (other sessions unknown)."""
-    from protocols.exposure import EIGHT_HOURS_S, weighted
-    rec.load_raw()
-    fs = rec.sample_rate_hz
-    if rec.n_samples == 0:
-        return ExposureSummary(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    y = weighted(rec.feet_m_s2, fs)
-    energy = float(np.sum(y ** 2) / fs)                     # ∫ a_w² dt, m²/s³
-    motion_s = float(np.count_nonzero(rec.drive_v_peak > 0) / fs)
-    aw = math.sqrt(energy / motion_s) if motion_s > 0 else 0.0
-    a8 = math.sqrt(energy / EIGHT_HOURS_S)
-    vdv = float(np.sum(y ** 4) / fs) ** 0.25
-    return ExposureSummary(motion_s, aw, a8, vdv, a8, vdv)
-
-
-def _utc_time(iso: str) -> _dt.datetime | None:
-    """An ISO 8601 time as an aware UTC datetime (naive times are taken as UTC)."""
-    try:
-        t = _dt.datetime.fromisoformat(iso.replace("Z", "+00:00"))
-    except ValueError:
-        return None
-    return t.astimezone(_dt.timezone.utc) if t.tzinfo else t.replace(tzinfo=_dt.timezone.utc)
-
-
-def _utc_day(iso: str) -> _dt.date | None:
-    t = _utc_time(iso)
-    return t.date() if t else None
+# resume and exposure helpers live in sinks.history; this is their documented home
+from sinks.history import (completed_steps, exposure_from_raw, exposures_today,  # noqa: E402
+                           next_step_index)

@@ -106,20 +106,23 @@ def test_kill_minus_9_at_random_moments(tmp_path):
         rec = read_recording(path)                  # must open: no RecordingError
         got = rec.steps["index"].tolist()
         assert set(reported) <= set(got), (k, reported, got)
-        assert got == list(range(len(got)))         # no holes, no garbage rows
+        assert got == list(range(len(got))), (k, got)   # no holes, no garbage rows
         for row in rec.steps:                       # rows are the values written, not fill
-            assert row["frequency_hz"] == plan[row["index"]]["frequency_hz"]
-            assert row["last_sample"] < rec.n_samples  # raw data of each step is there
+            assert row["frequency_hz"] == plan[row["index"]]["frequency_hz"], (k, row)
+            assert row["last_sample"] < rec.n_samples, (k, row, rec.n_samples)  # its raw data
         if reported:
             s = rec.steps[reported[-1]]
             feet, head = rec.raw_window(int(s["first_sample"]), int(s["last_sample"]))
-            assert feet.size == s["last_sample"] - s["first_sample"] + 1 and head.size == feet.size
+            assert feet.size == s["last_sample"] - s["first_sample"] + 1 and head.size == feet.size, k
         if "ended" in lines:
             outcomes["after_end"] += 1
-            assert rec.status == "completed"
+            assert rec.status == "completed", (k, rec.status, lines[-3:])
+        elif rec.status == "completed":     # killed between handle(SessionEnded) and its print
+            outcomes["after_end"] += 1
+            assert len(got) == 40 and rec.end is not None, (k, got, lines[-3:])
         else:
             outcomes["mid_session"] += 1
-            assert rec.status == "running" and rec.interrupted
+            assert rec.status == "running" and rec.interrupted, (k, rec.status, lines[-3:])
     print("kill outcomes:", outcomes)
     assert outcomes["mid_session"] >= kills // 2, outcomes    # most kills hit a live session
 

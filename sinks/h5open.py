@@ -1,0 +1,96 @@
+"""Opening a recording read-only, also one whose writer died or is still writing.
+
+Plain read-only first; a file HDF5 marks as still open for writing (a live or killed SWMR
+writer) is opened with SWMR read, after checking that it is not truncated, and with HDF5's
+metadata read attempts limited: its SWMR reader skips the end-of-file check and then retries
+damaged metadata for minutes (measured: 90 s and more on a truncated copy).
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import h5py
+
+
+class RecordingError(Exception):
+    """Not a wbvlab recording, unreadable, or of a newer format version. One line."""
+
+    user_error = True
+
+
+def open_h5(path: str | Path) -> h5py.File:
+    """Open read-only. A file still (or last) open for SWMR writing, which plain read-only
+    refuses, is opened with SWMR read, after checking it is not truncated (HDF5's SWMR reader
+    skips that check and then retries damaged metadata for minutes)."""
+    p = Path(path)
+    if not p.is_file():
+        raise RecordingError(f"{p}: no such recording file")
+    try:
+        return h5py.File(p, "r")
+    except OSError as exc:
+        reason = _first_line(exc)
+        if "already open for write" not in str(exc):
+            raise RecordingError(f"{p}: not a readable HDF5 file ({reason})") from None
+    _refuse_truncated(p)
+    try:
+        return _open_swmr(p)
+    except OSError as exc:
+        raise RecordingError(f"{p}: not a readable HDF5 file ({_first_line(exc)})") from None
+
+
+def _first_line(exc: BaseException) -> str:
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+
+def _refuse_truncated(p: Path, attempts: int = 5) -> None:
+    """RecordingError if the file is shorter than the end-of-file its superblock (v2/v3, the
+    only ones SWMR writes) records; retried briefly, as a live writer may be extending it."""
+    for attempt in range(attempts):
+        with open(p, "rb") as fh:
+            head = fh.read(64)
+            size = os.fstat(fh.fileno()).st_size
+        if head[:8] != b"\x89HDF\r\n\x1a\n" or head[8] not in (2, 3):
+            return                                  # other layouts: left to HDF5 itself
+        o = head[9]
+        stored_eof = int.from_bytes(head[12 + 2 * o:12 + 3 * o], "little")
+        if size >= stored_eof:
+            return
+        time.sleep(0.02 * (attempt + 1))
+    raise RecordingError(f"{p}: truncated file ({size} of {stored_eof} bytes); an incomplete "
+                         "copy? copy it again from the original")
+
+
+_READ_ATTEMPTS = 16         # SWMR metadata read attempts (HDF5's default 100 waits for minutes)
+
+
+def _open_swmr(p: Path) -> h5py.File:
+    fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    _limit_read_attempts(fapl)
+    fid = h5py.h5f.open(os.fsencode(p), h5py.h5f.ACC_RDONLY | h5py.h5f.ACC_SWMR_READ, fapl=fapl)
+    return h5py.File(fid)
+
+
+def _limit_read_attempts(fapl: Any) -> None:
+    """H5Pset_metadata_read_attempts through ctypes on h5py's own libhdf5 (h5py does not
+    expose it); silently skipped where that library cannot be found."""
+    global _set_attempts
+    if _set_attempts is None:
+        _set_attempts = False
+        try:
+            libs = Path(h5py.__file__).resolve().parent.parent / "h5py.libs"
+            cands = sorted(libs.glob("libhdf5-*.so*")) or [ctypes.util.find_library("hdf5")]
+            fn = ctypes.CDLL(str(cands[0])).H5Pset_metadata_read_attempts
+            fn.argtypes, fn.restype = [ctypes.c_int64, ctypes.c_uint], ctypes.c_int
+            _set_attempts = fn
+        except (OSError, AttributeError, IndexError, TypeError):
+            pass
+    if _set_attempts:
+        _set_attempts(fapl.id, _READ_ATTEMPTS)
+
+
+_set_attempts: Any = None

@@ -1,0 +1,119 @@
+"""A sweep's and a subject's history across recordings: resume chains and today's exposure.
+
+Re-exported by :mod:`sinks.reader` (``from sinks.reader import next_step_index, …``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import math
+import warnings
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Iterator
+
+import numpy as np
+
+from protocols.records import ExposureSummary
+from sinks.h5open import RecordingError
+
+if TYPE_CHECKING:
+    from sinks.reader import Recording
+
+
+def read_recording(path: str | Path, **kw: Any) -> "Recording":
+    """sinks.reader.read_recording, imported on use (sinks.reader re-exports this module)."""
+    from sinks.reader import read_recording as read
+    return read(path, **kw)
+
+
+def _chain(path: Path) -> Iterator[Recording]:
+    """This recording, then the one it resumed from, and so on (missing links end the chain)."""
+    seen: set[Path] = set()
+    p: Path | None = Path(path)
+    while p is not None and p.resolve() not in seen:
+        seen.add(p.resolve())
+        rec = read_recording(p)
+        yield rec
+        nxt = rec.resumed_from
+        p = None
+        if nxt:
+            for cand in (Path(nxt), Path(path).parent / Path(nxt).name):
+                if cand.is_file():
+                    p = cand
+                    break
+            else:
+                warnings.warn(f"{rec.path}: resumed from {nxt}, which is not found", stacklevel=3)
+
+
+def completed_steps(path: str | Path, *, follow_chain: bool = True) -> set[int]:
+    """Plan indices completed in this recording (and in those it resumed from)."""
+    chain = _chain(Path(path)) if follow_chain else iter([read_recording(path)])
+    return {int(i) for rec in chain for i in rec.steps["index"]}
+
+
+def next_step_index(path: str | Path) -> int:
+    """Plan index a resume of ``path`` starts at: after the last completed step of the chain,
+    or this recording's first step when none was completed."""
+    done = completed_steps(path)
+    return max(done) + 1 if done else read_recording(path).first_step_index
+
+
+def exposures_today(out_dir: str | Path, subject_id: str,
+                    date_utc: _dt.date | str) -> list[ExposureSummary]:
+    """The exposure of every recording in ``out_dir`` of ``subject_id`` started on the UTC day
+    ``date_utc``, oldest first: the latest (cumulative) ExposureSummary of a finished session;
+    for an interrupted one (status running: its writer died, or is writing) the larger, field by
+    field, of that and :func:`exposure_from_raw` (the motion after its last summary counts too).
+    Files that are not readable recordings are skipped with a warning (never an exception)."""
+    day = date_utc if isinstance(date_utc, _dt.date) else _dt.date.fromisoformat(str(date_utc)[:10])
+    if isinstance(day, _dt.datetime):
+        day = day.astimezone(_dt.timezone.utc).date() if day.tzinfo else day.date()
+    found: list[tuple[Any, ExposureSummary]] = []
+    for p in sorted(Path(out_dir).glob("*.h5")):
+        try:
+            rec = read_recording(p)
+            if rec.subject_id != subject_id or _utc_day(rec.started_utc) != day:
+                continue
+            ex = rec.exposure[-1] if rec.exposure else None
+            if rec.interrupted or ex is None:
+                raw = exposure_from_raw(rec)
+                ex = raw if ex is None else ExposureSummary(
+                    *(max(a, b) for a, b in zip(dataclasses.astuple(ex), dataclasses.astuple(raw))))
+        except Exception as exc:  # noqa: BLE001 - a bad file must not stop the scan
+            warnings.warn(f"skipping {exc}" if isinstance(exc, RecordingError)
+                          else f"skipping {p}: {type(exc).__name__}: {exc}", stacklevel=2)
+            continue
+        found.append((_utc_time(rec.started_utc), ex))
+    return [ex for _, ex in sorted(found, key=lambda item: item[0])]
+
+
+def exposure_from_raw(rec: Recording) -> ExposureSummary:
+    """This session's exposure computed from its raw feet (platform) signal: ISO 2631-1 Wk
+    weighting over every recorded sample (rests included: conservative), motion_s = time with a
+    drive on. The ``*_today`` fields are this session's own figures (other sessions unknown)."""
+    from protocols.exposure import EIGHT_HOURS_S, weighted
+    rec.load_raw()
+    fs = rec.sample_rate_hz
+    if rec.n_samples == 0:
+        return ExposureSummary(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    y = weighted(rec.feet_m_s2, fs)
+    energy = float(np.sum(y ** 2) / fs)                     # ∫ a_w² dt, m²/s³
+    motion_s = float(np.count_nonzero(rec.drive_v_peak > 0) / fs)
+    aw = math.sqrt(energy / motion_s) if motion_s > 0 else 0.0
+    a8 = math.sqrt(energy / EIGHT_HOURS_S)
+    vdv = float(np.sum(y ** 4) / fs) ** 0.25
+    return ExposureSummary(motion_s, aw, a8, vdv, a8, vdv)
+
+
+def _utc_time(iso: str) -> _dt.datetime | None:
+    """An ISO 8601 time as an aware UTC datetime (naive times are taken as UTC)."""
+    try:
+        t = _dt.datetime.fromisoformat(iso.replace("Z", "+00:00"))
+    except ValueError:
+        return None
+    return t.astimezone(_dt.timezone.utc) if t.tzinfo else t.replace(tzinfo=_dt.timezone.utc)
+
+
+def _utc_day(iso: str) -> _dt.date | None:
+    t = _utc_time(iso)
+    return t.date() if t else None
