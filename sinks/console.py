@@ -117,17 +117,16 @@ class ConsoleSink:
         level_pct = (r.feet_m_s2_peak / r.target_m_s2_peak - 1.0) * 100.0 \
             if r.target_m_s2_peak else float("nan")
         elapsed = self._rig_s - (self._start_s or 0.0)
-        line = (f"step {r.index + 1:>3}/{n} {r.frequency_hz:7.2f} Hz  "
-                f"feet {r.feet_m_s2_peak:.3f} m/s² pk ({r.feet_m_s2_peak / G:.3f} g; target "
-                f"{r.target_m_s2_peak:.3f}, {level_pct:+.1f} %, {r.level_updates} upd)  "
-                f"|T| {r.transmissibility:.3f} vs pred {r.predicted_transmissibility:.3f} "
-                f"(x{ratio:.3f})  phase {r.phase_deg:+.1f}° (pred {r.predicted_phase_deg:+.1f}°)  "
-                f"SNR {r.snr_db:.1f} dB")
-        more = [f"t {hms(elapsed)}", f"~{hms(self._remaining_s(r))} left"]
+        line1 = (f"step {r.index + 1:>3}/{n} {r.frequency_hz:7.2f} Hz  feet "
+                 f"{r.feet_m_s2_peak:.3f} m/s² pk ({r.feet_m_s2_peak / G:.3f} g, {level_pct:+.1f} % "
+                 f"of {r.target_m_s2_peak:.3f}, {r.level_updates} upd)  SNR {r.snr_db:.1f} dB")
+        more = [f"|T| {r.transmissibility:.3f} vs pred {r.predicted_transmissibility:.3f} "
+                f"(x{ratio:.3f}), phase {r.phase_deg:+.1f}° vs {r.predicted_phase_deg:+.1f}°",
+                f"t {hms(elapsed)}, ~{hms(self._remaining_s(r))} left"]
         rest = self._next_rest(r.index)
         if rest is not None:
             more.append(rest)
-        return line + "\n" + " " * 9 + " · ".join(more)
+        return line1 + "\n" + " " * 9 + " · ".join(more)
 
     def event_line(self, e: Event) -> str | None:
         t = hms(e.rig_time_s - (self._start_s or 0.0))
@@ -157,14 +156,14 @@ class ConsoleSink:
         return elapsed / max(1, len(self._steps)) * n_left
 
     def _next_rest(self, index: int) -> str | None:
-        """'next rest after step k' (1-based) from the plan's rests before steps, if known."""
+        """'rest after step k' (1-based) from the plan's rests before steps, if known."""
         if not self._plan or REST_KEY not in self._plan[0]:
             return None
         for s in self._plan:
             i = int(s.get("index", -1))
             if i > index and (s.get(REST_KEY) or 0) > 0:
                 when = "now" if i == index + 1 else f"after step {i}"
-                return f"next rest {when} ({s[REST_KEY]:g} s)"
+                return f"rest {when} ({s[REST_KEY]:g} s)"
         return "no more rests"
 
     def _ended(self, e: SessionEnded) -> None:

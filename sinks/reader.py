@@ -62,6 +62,7 @@ class Recording:
     drive_v_peak: np.ndarray | None = None
     frequency_hz: np.ndarray | None = None
     _seqs: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    _sample_index: np.ndarray | None = field(default=None, repr=False)
 
     # metadata shortcuts
     subject_id = property(lambda self: self.attributes.get("subject_id", ""))
@@ -88,11 +89,11 @@ class Recording:
 
     def sample_index(self) -> np.ndarray:
         """Acquisition sample-clock index of every raw row (int64), from /raw/blocks."""
-        idx = np.empty(self.n_samples, dtype=np.int64)
-        for b in self.blocks:
-            r, n = int(b["row"]), int(b["n_samples"])
-            idx[r:r + n] = np.arange(b["first_sample"], b["first_sample"] + n)
-        return idx
+        if self._sample_index is None:
+            b = np.sort(self.blocks, order="row")      # rows are contiguous from 0 by construction
+            offset = np.repeat(b["first_sample"] - b["row"], b["n_samples"])
+            self._sample_index = offset + np.arange(offset.size, dtype=np.int64)
+        return self._sample_index
 
     def raw_window(self, first_sample: int, last_sample: int) -> tuple[np.ndarray, np.ndarray]:
         """(feet, head) m/s² of samples first_sample..last_sample inclusive (a step's window)."""

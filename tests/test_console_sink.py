@@ -31,40 +31,43 @@ def test_step_lines_carry_the_numbers():
     lines = text.splitlines()
     assert lines[0].startswith("session: subject S01") and "5 steps" in lines[0]
     for s in steps:
-        line = next(x for x in lines if x.startswith(f"step {s.index + 1:>3}/5"))
+        at = next(i for i, x in enumerate(lines) if x.startswith(f"step {s.index + 1:>3}/5"))
+        line = lines[at] + lines[at + 1]                  # a step takes two lines
+        assert max(len(lines[at]), len(lines[at + 1])) <= 120
         assert f"{s.frequency_hz:.2f} Hz" in line
         assert f"feet {s.feet_m_s2_peak:.3f} m/s² pk" in line
         assert f"{s.feet_m_s2_peak / G:.3f} g" in line
-        assert f"target {s.target_m_s2_peak:.3f}" in line
         err_pct = (s.feet_m_s2_peak / s.target_m_s2_peak - 1) * 100
-        assert f"{err_pct:+.1f} %" in line and f"{s.level_updates} upd" in line
+        assert f"{err_pct:+.1f} % of {s.target_m_s2_peak:.3f}" in line
+        assert f"{s.level_updates} upd" in line
         assert f"|T| {s.transmissibility:.3f} vs pred {s.predicted_transmissibility:.3f}" in line
         assert f"(x{s.transmissibility / s.predicted_transmissibility:.3f})" in line
-        assert f"phase {s.phase_deg:+.1f}°" in line and f"SNR {s.snr_db:.1f} dB" in line
+        assert f"phase {s.phase_deg:+.1f}° vs {s.predicted_phase_deg:+.1f}°" in line
+        assert f"SNR {s.snr_db:.1f} dB" in line
 
 
 def test_elapsed_remaining_and_next_rest():
     recs = list(synthetic_session(5))
     plan = recs[0].plan
     text, _ = run(recs)
-    detail = [x for x in text.splitlines() if x.startswith(" " * 9 + "t ")]
+    detail = [x for x in text.splitlines() if x.startswith(" " * 9 + "|T| ")]
     assert len(detail) == 5
     # after step 1 (1 s of rig time): the plan's predicted time of steps 2..5 and the rest
     per_step = sum(plan[1][k] for k in ("ramp_in_s", "level_control_s", "settle_s",
                                         "measure_s", "ramp_out_s"))
     left = 4 * per_step + sum(p["rest_before_s"] for p in plan[1:])
-    assert detail[0].strip().startswith(f"t {hms(1.0)} · ~{hms(left)} left")
-    assert "next rest after step 3 (30 s)" in detail[0]
-    assert "next rest now (30 s)" in detail[2]
-    assert detail[-1].endswith("~0:00:00 left · no more rests")
+    assert f"· t {hms(1.0)}, ~{hms(left)} left ·" in detail[0]
+    assert "rest after step 3 (30 s)" in detail[0]
+    assert "rest now (30 s)" in detail[2]
+    assert detail[-1].endswith(", ~0:00:00 left · no more rests")
 
 
 def test_remaining_from_mean_step_time_without_plan_durations():
     recs = list(synthetic_session(4))
     recs[0] = type(recs[0])(**{**recs[0].__dict__, "plan": tuple({"index": i} for i in range(4))})
     text, _ = run(recs)
-    detail = [x.strip() for x in text.splitlines() if x.startswith(" " * 9 + "t ")]
-    assert detail[0] == "t 0:00:01 · ~0:00:03 left"      # 1 s per step, 3 steps to go
+    detail = [x.strip() for x in text.splitlines() if x.startswith(" " * 9 + "|T| ")]
+    assert detail[0].endswith("· t 0:00:01, ~0:00:03 left")      # 1 s per step, 3 steps to go
 
 
 def test_rest_fault_summary_and_path_last():

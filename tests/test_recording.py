@@ -13,8 +13,7 @@ import h5py
 import numpy as np
 import pytest
 
-from protocols.records import (Event, ExposureSummary, RawBlock, SessionEnded, SessionStarted,
-                               StepResult)
+from protocols.records import Event, ExposureSummary, RawBlock, SessionStarted, StepResult
 from sinks.hdf5 import HDF5Sink, RecordingExistsError
 from sinks.reader import (RecordingError, completed_steps, exposures_today, next_step_index,
                           read_recording, records)
@@ -387,3 +386,24 @@ def test_exposure_of_an_interrupted_session_counts_its_raw_motion(tmp_path):
     assert got.aw_m_s2_rms == pytest.approx(aw, rel=0.02)
     assert got.a8_m_s2 == pytest.approx(aw * math.sqrt(20.0 / 28800.0), rel=0.02)
     assert got.vdv_m_s175 == pytest.approx(aw * math.sqrt(2) * (3 * 20.0 / 8) ** 0.25, rel=0.03)
+
+
+def test_sample_clock_with_a_gap_and_a_late_start(tmp_path):
+    """Blocks that do not start at 0 or do not follow each other: /raw/blocks keeps the clock."""
+    path = tmp_path / "rec.h5"
+    start = next(iter(synthetic_session(1)))
+    feet = np.arange(300, dtype=float)
+    blocks = [RawBlock(1000, 1000.0, feet[:100], -feet[:100], 0.5, 5.0),
+              RawBlock(1100, 1000.0, feet[100:200], -feet[100:200], 0.5, 5.0),
+              RawBlock(5000, 1000.0, feet[200:], -feet[200:], 0.0, 0.0)]     # after a gap
+    write(path, [start, *blocks])
+    rec = read_recording(path)
+    idx = rec.sample_index()
+    np.testing.assert_array_equal(idx[:200], np.arange(1000, 1200))
+    np.testing.assert_array_equal(idx[200:], np.arange(5000, 5100))
+    f, h = rec.raw_window(1150, 5009)
+    np.testing.assert_array_equal(f, np.r_[feet[150:200], feet[200:210]])
+    np.testing.assert_array_equal(h, -f)
+    with h5py.File(path, "r") as h5:
+        assert h5["raw"].attrs["first_sample"] == 1000
+        np.testing.assert_array_equal(h5["raw/frequency_hz"][195:205], [5.0] * 5 + [0.0] * 5)
