@@ -223,16 +223,12 @@ class HDF5Sink:
             self._create_layout(f, s)
             f.swmr_mode = True
             f.flush()
-            try:
-                os.link(tmp, self.path)
-            except FileExistsError:
-                self._refuse_existing()
-                raise
+            _give_name(tmp, self.path, self._refuse_existing)
         except BaseException:
             f.close()
             tmp.unlink(missing_ok=True)
             raise
-        tmp.unlink()
+        tmp.unlink(missing_ok=True)
         self._f = f
         self._ds = {name: f["raw"][name] for name, _, _ in L.RAW_SAMPLE_DATASETS}
         self._ds.update({table: f[table] for table in L.TABLES})
@@ -291,3 +287,17 @@ class HDF5Sink:
         plan.create_dataset("steps_json", data=L.to_json(list(s.plan)), dtype=L.VSTR)
         plan.attrs["n_steps"] = np.int64(len(s.plan))
         write_columns(plan, s.plan)
+
+
+def _give_name(tmp: Path, path: Path, refuse: Any) -> None:
+    """Name the open file: a hard link never replaces an existing file; where the filesystem has
+    no hard links (FAT, some network shares) a rename after a last existence check."""
+    try:
+        os.link(tmp, path)
+    except FileExistsError:
+        refuse()
+        raise
+    except OSError:
+        refuse()
+        os.rename(tmp, path)
+

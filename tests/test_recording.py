@@ -407,3 +407,14 @@ def test_sample_clock_with_a_gap_and_a_late_start(tmp_path):
     with h5py.File(path, "r") as h5:
         assert h5["raw"].attrs["first_sample"] == 1000
         np.testing.assert_array_equal(h5["raw/frequency_hz"][195:205], [5.0] * 5 + [0.0] * 5)
+
+
+def test_filesystem_without_hard_links(tmp_path, monkeypatch):
+    import sinks.hdf5 as mod
+
+    def no_link(src, dst):
+        raise PermissionError(1, "Operation not permitted")
+    monkeypatch.setattr(mod.os, "link", no_link)
+    path = tmp_path / "rec.h5"
+    write(path, synthetic_session(2))
+    assert read_recording(path).status == "completed" and not list(tmp_path.glob("*.partial"))
