@@ -40,7 +40,7 @@ import numpy as np
 from daq.errors import DaqError
 from protocols import records as R
 from protocols.level import GainMemory, LevelController, fit_amplitude, fit_phasor, whole_cycles
-from protocols.safety import (BlockContext, ExposureMeter, LoopCheckResult, OperatorAbort, SafetyFault,
+from protocols.safety import (BlockContext, ExposureMeter, check_ceilings, LoopCheckResult, OperatorAbort, SafetyFault,
                               evaluate_loop_check, loop_check_frequency, motion_conditions)
 
 
@@ -312,8 +312,30 @@ class SweepEngine:
         f = self.freq
         self._run_for(max(self.opt.level_settle_cycles / f, self.opt.level_settle_s), "level")
         n = max(self.opt.level_fit_cycles / f, self.opt.level_fit_s)
-        feet, _head, _first = self._run_for(n, "level", collect=True)
-        return fit_amplitude(feet, self.fs, f)
+        feet, head, _first = self._run_for(n, "level", collect=True)
+        a = fit_amplitude(feet, self.fs, f)
+        self._last_feet_fit = a
+        self._last_head_fit = fit_amplitude(head, self.fs, f)
+        return a
+
+    def _check_predicted(self, v: float) -> None:
+        """Before raising the drive to ``v``: the feet and head it will give (the last fit
+        scaled by v / drive, linear) must stay within the platform and head limits, so a limit
+        is refused before it is reached rather than tripped after."""
+        if self.drive <= 0 or v <= self.drive:
+            return
+        k = v / self.drive
+        lim = self.protocol.limits
+        feet = getattr(self, "_last_feet_fit", 0.0) * k
+        head = getattr(self, "_last_head_fit", 0.0) * k
+        if head > lim.head_m_s2_peak:
+            raise SafetyFault(f"head acceleration would reach {head:.3g} m/s² peak at "
+                              f"{self.freq:g} Hz (limit {lim.head_m_s2_peak:g}): not raising the "
+                              f"drive", "head_limit")
+        if feet > lim.platform_m_s2_peak:
+            raise SafetyFault(f"platform (feet) acceleration would reach {feet:.3g} m/s² peak at "
+                              f"{self.freq:g} Hz (limit {lim.platform_m_s2_peak:g}): not raising "
+                              f"the drive", "feet_limit")
 
     def _converge(self, ctl: LevelController, max_updates: int,
                   first_max_ratio: float | None = None) -> tuple[int, float]:
@@ -331,6 +353,7 @@ class SweepEngine:
                 raise SafetyFault(f"drive saturation: {v:.2f} V peak would be needed at "
                                   f"{self.freq:g} Hz (max drive {ctl.max_drive_v_peak:g} V)",
                                   "drive_max")
+            self._check_predicted(v)
             updates += 1
             self._set_drive(v, "level")
             a = self._level_fit()
@@ -338,6 +361,8 @@ class SweepEngine:
 
     # ------------------------------------------------------------------ phases
     def _prepare(self) -> None:
+        from protocols.spec import CEILINGS
+        check_ceilings(self.plan[self.first:], self.protocol, CEILINGS)   # defence in depth
         ex = self.ex
         identity = ex.identify()
         self.started = dataclasses.replace(self.started, rig_identity=identity)

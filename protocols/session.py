@@ -210,6 +210,7 @@ def _read_inputs(opt: SweepOptions) -> _Inputs:
     plan = make_plan(protocol, model, sample_rate_hz=opt.sample_rate_hz)
     if first >= len(plan):
         raise SweepInputError(f"{opt.resume}: --resume: every step is done already")
+    _check_predicted_limits(protocol, plan[first:], subject.id)
     sim_path = None
     if opt.sim_subject is not None:
         sim_path = str(resolve_subject(opt.sim_subject))
@@ -217,6 +218,27 @@ def _read_inputs(opt: SweepOptions) -> _Inputs:
         sim_text = Path(sim_path).read_text(encoding="utf-8")
     return _Inputs(subject, subject_text, protocol, protocol_text, model, plan, first,
                    sim_path, sim_text, resumed_from)
+
+
+def _check_predicted_limits(protocol: Any, steps: tuple, subject_id: str) -> None:
+    """Refuse a protocol whose own limits the model predicts this subject to exceed (head
+    acceleration, head/feet ratio at the level held, incl. tolerance): a user error."""
+    lim = protocol.limits
+    for st in steps:
+        t = st.predicted_transmissibility
+        if t is None:
+            continue
+        head = t * st.level_m_s2_peak * (1 + st.tolerance)
+        if head > lim.head_m_s2_peak:
+            raise SweepInputError(
+                f"{protocol.source_path or protocol.name}: limits.head_m_s2_peak: "
+                f"{lim.head_m_s2_peak:g} is below the head acceleration the model predicts for "
+                f"subject {subject_id} at {st.frequency_hz:g} Hz ({head:.3g} m/s² peak)")
+        if t > lim.head_feet_ratio_max:
+            raise SweepInputError(
+                f"{protocol.source_path or protocol.name}: limits.head_feet_ratio_max: "
+                f"{lim.head_feet_ratio_max:g} is below the ratio the model predicts for subject "
+                f"{subject_id} at {st.frequency_hz:g} Hz ({t:.3g})")
 
 
 def _check_options(opt: SweepOptions) -> None:
@@ -276,22 +298,20 @@ def run_sweep(opt: SweepOptions, out: TextIO | None = None, err: TextIO | None =
     err = err or sys.stderr
     _check_options(opt)
     inp = _read_inputs(opt)
+    from model import resolve_subject
     sim = None
-    rig = None
+    temps: list[str] = []
     try:
-        from daq import open_rig
         from daq.config import RigConfig, load_rig_config
         if opt.rig == "sim":
             speed = 1.0 if opt.speed is None else float(opt.speed)
             args = ["--speed", f"{speed:g}", "--seed", str(opt.seed)]
             sim_subject_path = inp.sim_subject_path
             if sim_subject_path is None and inp.sim_subject_text is not None:
-                tmp = tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False)
-                tmp.write(inp.sim_subject_text)
-                tmp.close()
-                sim_subject_path = tmp.name
+                sim_subject_path = _temp_toml(inp.sim_subject_text, temps)
             if sim_subject_path is None:
-                sim_subject_path = _subject_file(inp, opt)
+                sim_subject_path = (str(resolve_subject(opt.subject)) if opt.subject
+                                    else _temp_toml(inp.subject_text, temps))
             args += ["--subject", sim_subject_path]
             for f in opt.sim_faults:
                 args += ["--fault", f]
@@ -315,15 +335,16 @@ def run_sweep(opt: SweepOptions, out: TextIO | None = None, err: TextIO | None =
     finally:
         if sim is not None:
             sim.stop()
+        for t in temps:
+            Path(t).unlink(missing_ok=True)
 
 
-def _subject_file(inp: _Inputs, opt: SweepOptions) -> str:
-    from model import resolve_subject
-    if opt.subject:
-        return str(resolve_subject(opt.subject))
-    tmp = tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False)
-    tmp.write(inp.subject_text)
+def _temp_toml(text: str, temps: list[str]) -> str:
+    """A subject text (from a recording) as a file for the simulated rig; removed at the end."""
+    tmp = tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False, encoding="utf-8")
+    tmp.write(text)
     tmp.close()
+    temps.append(tmp.name)
     return tmp.name
 
 

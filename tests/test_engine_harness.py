@@ -84,13 +84,17 @@ class Outcome:
 
 def run_in_process(tmp: Path, protocol: Path, *, speed: float = 10.0, subject="us-50th-male",
                    sim_subject=None, faults=(), hook: Callable[[Any, SweepEngine, SimRig], None] | None = None,
-                   after_run: Callable[[Any, SimRig], dict] | None = None, seed: int = 0) -> Outcome:
+                   after_run: Callable[[Any, SimRig], dict] | None = None, seed: int = 0,
+                   swap_nodes: bool = False) -> Outcome:
     sim = SimRig(subject=str(resolve_subject(sim_subject or subject)), speed=speed, seed=seed,
                  faults=faults)
     ann = sim.start()
     rig = None
     try:
-        cfg = RigConfig.from_announcement({k: v for k, v in ann.items() if k in ANN_KEYS})
+        ann = {k: v for k, v in ann.items() if k in ANN_KEYS}
+        if swap_nodes:          # a miswired rig: the feet role reads the head node and back
+            ann["nodes"] = {"feet": ann["nodes"]["head"], "head": ann["nodes"]["feet"]}
+        cfg = RigConfig.from_announcement(ann)
         cfg = dataclasses.replace(cfg, stream_timeout_s=max(cfg.stream_timeout_s, 0.025 * speed))
         rig = open_rig(cfg)
         prot = load_protocol(protocol)

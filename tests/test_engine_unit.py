@@ -204,3 +204,40 @@ def test_fit_amplitude_whole_cycles_with_gaps():
     x = 2.5 * np.cos(2 * np.pi * f * t + 0.3) + 0.4
     x[100:140] = np.nan
     assert abs(fit_amplitude(x, fs, f) - 2.5) < 1e-9
+
+
+@pytest.mark.parametrize("what", ["level_band", "ratio", "head_limit", "saturated", "stop"])
+def test_motion_conditions_abort_mid_measurement(what):
+    """Each safety condition trips on its own cause during the measurement of step 2."""
+    p = load_protocol("quick")
+    if what in ("head_limit", "ratio"):
+        head = 6.0 if what == "head_limit" else 25.0
+        p = dataclasses.replace(p, limits=dataclasses.replace(p.limits, head_m_s2_peak=head))
+    eng, rig, sink = make_engine(protocol=p)
+    state = {}
+
+    def hook(r):
+        if state or len(sink.of(R.StepResult)) != 1 or eng.phase != "measure":
+            return
+        state["t"] = r.t
+        if what == "level_band":
+            g = r.gain
+            r.gain = lambda f: g(f) * 1.25          # feet -1.9 dB: outside the 1 dB band
+        elif what == "ratio":
+            r.head_scale = 4.0                      # |T| 1.46 x 4: ratio beyond 5 at 6 Hz
+        elif what == "head_limit":
+            r.head_scale = 1.5                      # head beyond 6 m/s² peak
+        elif what == "saturated":
+            st = r.exciter.status
+            r.exciter.status = lambda: dataclasses.replace(st(), saturated=True)
+        elif what == "stop":
+            eng.request_stop("operator pressed stop")
+    rig.hooks.append(hook)
+    end = eng.run()
+    assert state and end.status == "aborted" and end.steps_completed == 1
+    want = {"level_band": "abort band", "ratio": "head/feet ratio", "head_limit": "head acceleration",
+            "saturated": "saturated", "stop": "operator pressed stop"}[what]
+    assert want in end.reason
+    fault = next(e for e in sink.of(R.Event) if e.kind == "fault")
+    assert fault.rig_time_s - state["t"] <= 1.2          # seen within about a second
+    assert not rig.exciter.on and rig.exciter.actual == 0.0

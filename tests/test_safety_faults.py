@@ -116,3 +116,31 @@ def test_fault_before_motion_refuses_to_move(tmp_path):
     assert out.ended.status == "aborted" and "E-stop" in out.ended.reason
     assert not out.sink.of(R.StepResult)
     assert all(b.drive_v_peak == 0 for b in out.sink.of(R.RawBlock))
+
+
+@pytest.mark.timeout(60)
+def test_swapped_channels_refused_before_the_sweep(tmp_path):
+    """Feet and head nodes swapped in the rig configuration: the loop check's small drive shows
+    head/feet inverted against the prediction; no step runs, the drive is off."""
+    out = run_in_process(tmp_path, tiny_protocol(tmp_path), swap_nodes=True,
+                         after_run=controller_state)
+    assert out.ended.status == "aborted" and "swapped" in out.ended.reason
+    assert not out.sink.of(R.StepResult)
+    assert out.after == {"output_on": False, "actual_v": 0.0}
+    drives = [b.drive_v_peak for b in out.sink.of(R.RawBlock)]
+    assert max(drives) <= 0.5                      # only the loop check's small drive
+
+
+@pytest.mark.timeout(60)
+def test_head_limit_through_the_rig(tmp_path):
+    """A head limit below what 0.3 g at 5 Hz gives (|T| about 3.2): the level loop refuses to
+    raise the drive to a level whose head acceleration (measured ratio x target) exceeds the
+    limit, so the head never reaches it."""
+    prot = tiny_protocol(tmp_path)
+    prot.write_text(prot.read_text().replace("head_m_s2_peak = 12.0", "head_m_s2_peak = 6.0"))
+    out = run_in_process(tmp_path, prot, after_run=controller_state)
+    assert out.ended.status == "aborted" and "head acceleration" in out.ended.reason
+    assert out.after == {"output_on": False, "actual_v": 0.0}
+    rec = read_recording(out.path, load_raw=True)
+    assert "would reach" in out.ended.reason
+    assert np.nanmax(np.abs(rec.head_m_s2)) < 6.0

@@ -123,6 +123,7 @@ BAD_PROTOCOLS = {
     "level-1.5g": ("[level]\nvalue = 0.3", "[level]\nvalue = 1.5", "level.value"),
     "200Hz": ("values_hz = [5.0, 12.0, 25.0]", "values_hz = [5.0, 200.0]", "frequencies"),
     "stroke": ("values_hz = [5.0, 12.0, 25.0]", "values_hz = [1.5, 12.0]", "displacement"),
+    "head-limit": ("head_m_s2_peak = 12.0", "head_m_s2_peak = 6.0", "head_m_s2_peak"),
     "exposure": ("abort_band_db = 1.0", "abort_band_db = 1.0\n[exposure]\na8_action_m_s2 = 0.005\n"
                  "a8_limit_m_s2 = 0.01\nvdv_action_m_s175 = 9.1\nvdv_limit_m_s175 = 21.0", "A(8)"),
 }
@@ -286,3 +287,42 @@ def test_rest_waits_for_operator_on_stdin(tmp_path):
     t_wait = next(e.rig_time_s for e in waits if "waiting for the operator" in e.message)
     t_go = next(e.rig_time_s for e in waits if "continuing" in e.message)
     assert t_go - t_wait >= 3.0 and len(rec.steps) == 2
+
+
+@pytest.mark.timeout(90)
+def test_rig_that_does_not_answer_exit_3_no_file(tmp_path):
+    code, out, err = run(["--subject", "us-50th-male", "--protocol", str(tiny_protocol(tmp_path)),
+                          "--speed", "20", "--yes", "--out", "rec", "--sim-fault",
+                          "serial_silence"], tmp_path)
+    assert code == 3, err
+    assert "rig fault" in err and "nothing moved" in err and "Traceback" not in err
+    assert recordings(tmp_path / "rec") == []
+
+
+@pytest.mark.timeout(150)
+def test_todays_earlier_exposure_counts(tmp_path):
+    """A second session of the same subject on the same day is refused when the first one's
+    recorded A(8) plus the second's predicted A(8) exceed the protocol's limit value."""
+    from protocols.plan import make_plan, predicted_exposure
+    from protocols.spec import load_protocol
+    prot = tiny_protocol(tmp_path, freqs=(5.0, 12.0), rest_after=10)
+    code, out, err = run(["--subject", "us-50th-male", "--protocol", str(prot), "--speed", "20",
+                          "--yes", "--out", "rec"], tmp_path)
+    assert code == 0, err
+    first = read_recording(recordings(tmp_path / "rec")[0])
+    a8_first = first.exposure[-1].a8_m_s2
+    model = build_model(load_subject(resolve_subject("us-50th-male")))
+    a8_pred = predicted_exposure(make_plan(load_protocol(prot), model)).a8_m_s2
+    assert a8_first > 0.2 * a8_pred
+    limit = math.sqrt(a8_pred ** 2 + (0.5 * a8_first) ** 2)      # alone fine, with the first not
+    prot.write_text(prot.read_text() + f"[exposure]\na8_action_m_s2 = {limit / 2}\n"
+                    f"a8_limit_m_s2 = {limit}\nvdv_action_m_s175 = 9.1\nvdv_limit_m_s175 = 21.0\n")
+    code, out, err = run(["--subject", "us-50th-male", "--protocol", str(prot), "--speed", "20",
+                          "--yes", "--out", "rec"], tmp_path)
+    assert code == 2 and "earlier" in err and "limit value" in err, err
+    assert len(recordings(tmp_path / "rec")) == 1
+    # another subject is not affected by that subject's earlier exposure, only warned
+    code, out, err = run(["--subject", "in-50th-male", "--protocol", str(prot), "--speed", "20",
+                          "--yes", "--out", "rec"], tmp_path)
+    assert code == 0, err
+    assert "warning" in err and "action value" in err
