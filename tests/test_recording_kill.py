@@ -76,12 +76,15 @@ def _wait_for(lines: list[str], word: str, timeout_s: float = 20.0) -> None:
 @pytest.mark.timeout(120)
 def test_kill_minus_9_at_random_moments(tmp_path):
     rng = random.Random(4)
-    plan = synthetic_plan(40)
-    kills = 22
+    kills = 24
     outcomes = {"before_start": 0, "mid_session": 0, "after_end": 0}
     for k in range(kills):
         path = tmp_path / f"kill{k}.h5"
-        proc = _start(path, 40, 0.001)
+        # even kills: a paced writer (1 ms per 50-sample block, like a fast simulated sweep);
+        # odd kills: a writer that does nothing but write, so kills land inside HDF5 calls
+        n_steps, pause_s = (40, 0.001) if k % 2 == 0 else (400, 0.0)
+        plan = synthetic_plan(n_steps)
+        proc = _start(path, n_steps, pause_s)
         lines: list[str] = []
         reader = _collect(proc, lines)
         try:
@@ -119,7 +122,7 @@ def test_kill_minus_9_at_random_moments(tmp_path):
             assert rec.status == "completed", (k, rec.status, lines[-3:])
         elif rec.status == "completed":     # killed between handle(SessionEnded) and its print
             outcomes["after_end"] += 1
-            assert len(got) == 40 and rec.end is not None, (k, got, lines[-3:])
+            assert len(got) == n_steps and rec.end is not None, (k, got, lines[-3:])
         else:
             outcomes["mid_session"] += 1
             assert rec.status == "running" and rec.interrupted, (k, rec.status, lines[-3:])
