@@ -143,7 +143,8 @@ def read_recording(path: str | Path, *, load_raw: bool = False) -> Recording:
             rec = _read(p, f)
     except RecordingError:
         raise
-    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError, AttributeError,
+            IndexError) as exc:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise RecordingError(f"{p}: damaged recording ({msg})") from None
     return rec.load_raw() if load_raw else rec
@@ -208,16 +209,23 @@ def records(path: str | Path, *, max_block_samples: int | None = None) -> Iterat
     items: list[tuple[int, Any]] = []
     fs = rec.sample_rate_hz
     for b in rec.blocks:
-        r, n = int(b["row"]), int(b["n_samples"])
-        step = n if not max_block_samples else int(max_block_samples)
-        for k in range(0, max(n, 1), step):
-            m = min(step, n - k)
+        r, n, lost = int(b["row"]), int(b["n_samples"]), int(b["lost_samples"])
+        step = max(1, n if not max_block_samples else int(max_block_samples))
+        starts = range(0, n, step) if n else [0]
+        for k in starts:
+            feet = rec.feet_m_s2[r + k:r + min(k + step, n)].copy()
+            head = rec.head_m_s2[r + k:r + min(k + step, n)].copy()
+            if len(starts) == 1:
+                piece_lost = lost
+            elif k + step >= n:                    # the last piece takes what is left
+                piece_lost = max(0, lost)
+            else:                                  # lost samples are NaN in both channels
+                piece_lost = min(lost, int(np.count_nonzero(np.isnan(feet) & np.isnan(head))))
+            lost -= piece_lost
             items.append((int(b["seq"]), RawBlock(
-                first_sample=int(b["first_sample"]) + k, sample_rate_hz=fs,
-                feet_m_s2=rec.feet_m_s2[r + k:r + k + m].copy(),
-                head_m_s2=rec.head_m_s2[r + k:r + k + m].copy(),
-                drive_v_peak=float(b["drive_v_peak"]), frequency_hz=float(b["frequency_hz"]),
-                lost_samples=int(b["lost_samples"]) if k == 0 else 0)))
+                first_sample=int(b["first_sample"]) + k, sample_rate_hz=fs, feet_m_s2=feet,
+                head_m_s2=head, drive_v_peak=float(b["drive_v_peak"]),
+                frequency_hz=float(b["frequency_hz"]), lost_samples=piece_lost)))
     for seqs, values in ((rec._seqs["steps"], rec.step_results()),
                          (rec._seqs["events"], rec.events),
                          (rec._seqs["exposure"], rec.exposure),

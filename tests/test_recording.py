@@ -230,6 +230,9 @@ def test_records_replay_equals_original_sequence(tmp_path):
     small = list(records(path, max_block_samples=30))
     raw = [r for r in small if isinstance(r, RawBlock)]
     assert max(r.feet_m_s2.size for r in raw) == 30
+    assert sum(r.lost_samples for r in raw) == sum(r.lost_samples for r in orig
+                                                   if isinstance(r, RawBlock)) > 0
+    assert all(r.lost_samples == np.isnan(r.feet_m_s2).sum() for r in raw)
     np.testing.assert_array_equal(np.concatenate([r.feet_m_s2 for r in raw]),
                                   np.concatenate([r.feet_m_s2 for r in orig if isinstance(r, RawBlock)]))
     assert [r for r in small if not isinstance(r, RawBlock)][1:] == \
@@ -418,3 +421,20 @@ def test_filesystem_without_hard_links(tmp_path, monkeypatch):
     path = tmp_path / "rec.h5"
     write(path, synthetic_session(2))
     assert read_recording(path).status == "completed" and not list(tmp_path.glob("*.partial"))
+
+
+def test_empty_block_and_a_recording_with_a_wrong_object(tmp_path):
+    path = tmp_path / "rec.h5"
+    recs = list(synthetic_session(1))
+    empty = RawBlock(1000, 1000.0, np.zeros(0), np.zeros(0), 0.0, 0.0)
+    recs.insert(-1, empty)
+    write(path, recs)
+    back = list(records(path))
+    same(back[-2], empty)
+    for a, b in zip(recs, back):
+        same(a, b)
+    with h5py.File(path, "r+") as f:                 # damage: /raw/head is now a group
+        del f["raw/head"]
+        f.create_group("raw/head")
+    with pytest.raises(RecordingError, match="damaged recording"):
+        read_recording(path)
