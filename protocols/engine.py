@@ -28,24 +28,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import signal
 import threading
-import time
 from dataclasses import dataclass
-from datetime import datetime, timezone
 from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from daq.errors import DaqError
 from protocols import records as R
+from protocols.emergency import EmergencyStop, utc_now
 from protocols.level import GainMemory, LevelController, fit_amplitude, fit_phasor, whole_cycles
-from protocols.safety import (BlockContext, ExposureMeter, check_ceilings, LoopCheckResult, OperatorAbort, SafetyFault,
+from protocols.safety import (BlockContext, ExposureMeter, LoopCheckResult, OperatorAbort,
+                              SafetyFault, check_ceilings,
                               evaluate_loop_check, loop_check_frequency, motion_conditions)
-
-
-def utc_now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
 
 @dataclass(frozen=True)
@@ -83,7 +78,7 @@ class Operator:
         return True
 
 
-class SweepEngine:
+class SweepEngine(EmergencyStop):
     """Run ``plan[first_step_index:]`` on ``rig`` (a ``daq.Rig``), emitting records to ``sinks``.
 
     ``protocol``: the ``protocols.spec.Protocol`` (limits, ramp rate, max drive);
@@ -535,119 +530,6 @@ class SweepEngine:
         self._emit(self.exposure.summary())
 
     # ------------------------------------------------------------------ ending
-    def _emergency_stop(self, cause: str) -> None:
-        """ABOR at once, then verify OUTP? = 0, recording how long it took (rig time)."""
-        old = None
-        if threading.current_thread() is threading.main_thread():
-            old = signal.signal(signal.SIGINT, signal.SIG_IGN)      # a 2nd Ctrl-C must not stop this
-        try:
-            self._abort_and_verify(cause)
-        finally:
-            self.output_is_on = False
-            if old is not None:
-                signal.signal(signal.SIGINT, old)
-
-    def _front_or_none(self) -> int | None:
-        try:
-            return self._front()
-        except Exception:  # noqa: BLE001 - the stream may be the fault
-            return None
-
-    def _rig_elapsed(self, t_wall0: float, front0: int | None) -> float:
-        """Rig time since (t_wall0, front0): from the acquisition's front (samples received)
-        when the stream runs, else from the wall clock times the rig's speed (an upper bound)."""
-        front1 = self._front_or_none() if front0 is not None else None
-        if front1 is not None:
-            return (front1 - front0) / self.fs
-        return (time.monotonic() - t_wall0) * self.opt.speed
-
-    def _abort_and_verify(self, cause: str) -> None:
-        t0 = time.monotonic()
-        front0 = self._front_or_none()   # no I/O: the acquisition's buffer index
-        abort_error = None
-        try:
-            self.ex.abort()              # first: nothing may delay the stop
-        except Exception as exc:  # noqa: BLE001 - keep trying to verify
-            abort_error = exc
-        self.fault_front_sample = front0
-        self._emit_safe(R.Event(self.rig_time_s, "fault", cause, utc_now(),
-                                {"fault": self.fault_kind, "front_sample": front0 if front0 is not None else -1}))
-        verified, last_error, stream_ok = False, None, True
-        quiet_since, observed = None, None
-        # long enough to see the controller's watchdog stop the drive if the line is dead
-        budget = max(self.opt.stop_timeout_wall_s, (self.opt.watchdog_s + 1.0) / self.opt.speed + 0.5)
-        t1 = time.monotonic()
-        while time.monotonic() - t1 < budget:
-            try:
-                if not self.ex.output_on():
-                    verified = True
-                    break
-            except Exception as exc:  # noqa: BLE001
-                last_error = exc
-                try:
-                    self.ex.abort()
-                except Exception:  # noqa: BLE001
-                    pass
-            if not stream_ok:
-                time.sleep(0.002)
-                continue
-            # the controller does not confirm: watch the platform itself stop (its watchdog
-            # turns the drive off once the host falls silent); read up to the rig's 'now'
-            target = max(self._front_or_none() or 0, self.samples + 1)
-            while stream_ok and self.samples < target and observed is None:
-                first = self.samples
-                rms = self._tail_block()
-                stream_ok = rms is not None
-                if rms is not None and rms < self.quiet_m_s2:
-                    quiet_since = first if quiet_since is None else quiet_since
-                    if self.samples - quiet_since >= 0.2 * self.fs:
-                        ref = front0 if front0 is not None else first
-                        observed = max(0.0, (quiet_since - ref) / self.fs)
-                else:
-                    quiet_since = None
-            if observed is not None:
-                break
-        took = self._rig_elapsed(t0, front0)
-        event = self._safe_event
-        if verified:
-            event("abort", f"drive off verified (OUTP? = 0) {took:.3f} s rig time after the "
-                       f"fault was detected", drive_off_s=took, verified=True,
-                       abort_error=str(abort_error or ""))
-        else:
-            seen = (f"; the feet signal went quiet {observed:.2f} s rig time after the fault "
-                    "(controller watchdog)" if observed is not None else
-                    "; the platform was NOT seen to stop")
-            event("abort", f"DRIVE OFF NOT VERIFIED: the exciter controller does not answer "
-                  f"({last_error or abort_error}){seen}. Press the E-stop and check the rig!",
-                  drive_off_s=took, verified=False,
-                  observed_off_s=observed if observed is not None else -1.0)
-        # a little raw data after the stop, so the recording shows the ramp-down
-        if stream_ok:
-            t_end = max(self.samples, front0 or 0) + int(0.6 * self.fs)
-            while stream_ok and self.samples < t_end and \
-                    time.monotonic() - t1 < budget + 1.0:
-                stream_ok = self._tail_block() is not None
-
-    @property
-    def quiet_m_s2(self) -> float:
-        """Feet rms (m/s²) below which the platform counts as stopped: 5 % of the first target
-        (peak), i.e. about 7 % of its rms; sensor noise at 40 dB SNR is 1 %."""
-        return 0.05 * self.plan[self.first].level_m_s2_peak
-
-    def _tail_block(self) -> float | None:
-        """Read one short block after a fault (no safety checks, no heartbeat); returns the
-        block's feet rms about its mean (m/s²), None if the stream is gone."""
-        try:
-            blk = self.acq.read_block(max(1, self.n_block // 2), timeout_s=0.2)
-        except Exception:  # noqa: BLE001 - the stream may be the fault
-            return None
-        self.samples = blk.first_sample + len(blk.feet_m_s2)
-        self._emit_safe(R.RawBlock(blk.first_sample, self.fs, np.asarray(blk.feet_m_s2, float),
-                                   np.asarray(blk.head_m_s2, float), 0.0, 0.0, int(blk.lost_samples)))
-        x = np.asarray(blk.feet_m_s2, float)
-        x = x[np.isfinite(x)]
-        return float(np.sqrt(np.mean((x - x.mean()) ** 2))) if x.size else 0.0
-
     def _finish(self) -> R.SessionEnded:
         try:
             self.acq.stop()
@@ -664,13 +546,3 @@ class SweepEngine:
             except Exception:  # noqa: BLE001 - close every sink
                 pass
         return ended
-
-    def _safe_event(self, kind: str, message: str, **data: Any) -> None:
-        self._emit_safe(R.Event(self.rig_time_s, kind, message, utc_now(), dict(data)))
-
-    def _emit_safe(self, rec: Any) -> None:
-        for s in self.sinks:
-            try:
-                s.handle(rec)
-            except Exception:  # noqa: BLE001
-                pass

@@ -259,10 +259,15 @@ def test_pause_and_resume_by_signal(tmp_path):
     ev = {e.kind: e for e in rec.events if e.kind in ("pause", "resume")}
     assert set(ev) == {"pause", "resume"}
     t_p, t_r = ev["pause"].rig_time_s, ev["resume"].rig_time_s
-    assert rec.steps["rig_time_s"][0] <= t_p and t_r - t_p >= 5.0 and t_r < rec.steps["rig_time_s"][1]
+    assert t_r - t_p >= 5.0
+    # at a step boundary (after step 1, or after step 2 if the signal came while it started)
+    ends = list(rec.steps["rig_time_s"])
+    k = max(i for i, t in enumerate(ends) if t <= t_p)
+    assert k in (0, 1) and t_r < ends[k + 1]
     idx = rec.sample_index()
     paused = rec.feet_m_s2[(idx >= (t_p + 1) * 1000) & (idx < (t_r - 0.5) * 1000)]
-    assert fit_amplitude(paused, 1000.0, 12.0) < 0.05            # drive off while paused
+    f_k = float(rec.steps["frequency_hz"][k])
+    assert fit_amplitude(paused, 1000.0, f_k) < 0.05             # drive off while paused
     assert len(rec.steps) == 3 and np.all(np.abs(rec.steps["level_error_fraction"]) <= 0.02)
 
 
