@@ -60,6 +60,7 @@ class EngineOptions:
     probe_drive_v_peak: float = 0.25   # loop check: drives probe and 2 x probe, V peak
     probe_fit_s: float = 0.5
     ramp_timeout_s: float = 2.0        # a ramp may take this much longer than slew predicts
+    ramp_cycles: float = 8.0           # a full-scale drive change takes at least this many cycles
     uncertainty_check_s: float = 0.5   # re-estimate the dwell's uncertainty this often
     stop_timeout_wall_s: float = 2.0   # emergency stop: give up verifying after this wall time
     rest_report_s: float = 10.0        # a countdown Event this often during a rest
@@ -257,13 +258,29 @@ class SweepEngine(EmergencyStop):
     def _set_drive(self, v: float, phase: str = "ramp") -> None:
         """Set the target drive and wait (heartbeat kept) until the controller's ramp ends."""
         v = float(v)
-        ramp_s = abs(v - self.drive) / self.protocol.ramp_rate_v_per_s
+        slew = self._slew_for(v)
+        ramp_s = abs(v - self.drive) / slew
         self._set_phase(phase)
         self.ex.set_amplitude(v)
         self.drive = v
         self._run_for(0.0, phase, until=lambda st: not st.ramping,
                       max_s=ramp_s + self.opt.ramp_timeout_s)
         self._catch_up()
+
+    def _slew_for(self, v: float) -> float:
+        """Slew for a change to ``v`` (V/s): the protocol's ramp rate, but a full-scale change
+        takes at least ``ramp_cycles`` cycles of the frequency (a change by a fraction x of
+        the drive, x * ramp_cycles). A change faster than that rings the rig's and the body's
+        lightly damped modes near the drive frequency: on the simulated rig a probe-to-target
+        step at 2 Hz in 0.8 s overshot the level by 35 %. Sent only when it changes."""
+        slew = self.protocol.ramp_rate_v_per_s
+        if self.freq > 0:
+            slew = min(slew, max(v, self.drive) * self.freq / self.opt.ramp_cycles)
+        slew = max(slew, 0.01)
+        if abs(slew - getattr(self, "_slew", -1.0)) > 1e-6 * slew:
+            self.ex.set_slew(slew)
+            self._slew = slew
+        return slew
 
     def _output_on(self, frequency_hz: float, v: float) -> None:
         self.ex.set_frequency(frequency_hz)
@@ -373,6 +390,7 @@ class SweepEngine(EmergencyStop):
         ex.set_watchdog(self.opt.watchdog_s)
         ex.set_limit(self.max_drive)
         ex.set_slew(self.protocol.ramp_rate_v_per_s)
+        self._slew = self.protocol.ramp_rate_v_per_s
         st = ex.check()
         if st.output_on:
             raise SafetyFault("exciter output on after reset", "output_on")
