@@ -133,8 +133,11 @@ class HDF5Sink:
             self._f.attrs.modify("steps_completed", self._rows["steps"])
             self._rig_time_s = max(self._rig_time_s, rec.rig_time_s)
         elif isinstance(rec, Event):
+            data = L.to_json(rec.data)
+            if len(data.encode("utf-8")) > L.DATA_JSON_LEN:     # keep it valid JSON
+                data = L.to_json({"_truncated": True, "keys": sorted(map(str, rec.data))})
             self._append("events", (self._seq, rec.rig_time_s, rec.kind, rec.message,
-                                    rec.wall_utc, L.to_json(rec.data)))
+                                    rec.wall_utc, data))
             self._rig_time_s = max(self._rig_time_s, rec.rig_time_s)
         elif isinstance(rec, ExposureSummary):
             self._append("exposure", (self._seq, self._rig_time_s,
@@ -167,7 +170,7 @@ class HDF5Sink:
         ds = self._ds[table]
         n = self._rows[table]
         ds.resize((n + 1,))
-        ds[n] = np.array(row, dtype=ds.dtype)
+        ds[n] = L.encode_row(ds.dtype, row)
         self._rows[table] = n + 1
 
     def _write_raw(self) -> None:

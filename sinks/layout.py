@@ -45,13 +45,25 @@ def fields_dtype(cls: type, prefix: str = "") -> list[tuple[str, Any]]:
 
 STEP_DTYPE = np.dtype([("seq", "i8")] + fields_dtype(StepResult))
 EXPOSURE_DTYPE = np.dtype([("seq", "i8"), ("rig_time_s", "f8")] + fields_dtype(ExposureSummary))
-EVENT_DTYPE = np.dtype([("seq", "i8"), ("rig_time_s", "f8"), ("kind", VSTR), ("message", VSTR),
-                        ("wall_utc", VSTR), ("data_json", VSTR)])
+#: strings in tables appended under SWMR are FIXED-size (UTF-8, null-padded): variable-length
+#: strings live in HDF5's global heap, which SWMR does not protect (1 of 144 kill -9 left a
+#: "bad heap index" in /events when they were variable-length). Longer text is cut.
+KIND_LEN, MESSAGE_LEN, WALL_UTC_LEN, DATA_JSON_LEN, REASON_LEN = 32, 1024, 40, 4096, 1024
+
+
+def fstr(size: int) -> np.dtype:
+    return h5py.string_dtype("utf-8", size)
+
+
+EVENT_DTYPE = np.dtype([("seq", "i8"), ("rig_time_s", "f8"), ("kind", fstr(KIND_LEN)),
+                        ("message", fstr(MESSAGE_LEN)), ("wall_utc", fstr(WALL_UTC_LEN)),
+                        ("data_json", fstr(DATA_JSON_LEN))])
 BLOCK_DTYPE = np.dtype([("seq", "i8"), ("first_sample", "i8"), ("row", "i8"),
                         ("n_samples", "i8"), ("lost_samples", "i8"),
                         ("drive_v_peak", "f8"), ("frequency_hz", "f8")])
-END_DTYPE = np.dtype([("seq", "i8"), ("status", VSTR), ("reason", VSTR), ("rig_time_s", "f8"),
-                      ("ended_utc", VSTR), ("steps_completed", "i8"), ("has_exposure", "u1")]
+END_DTYPE = np.dtype([("seq", "i8"), ("status", fstr(STATUS_LEN)), ("reason", fstr(REASON_LEN)),
+                      ("rig_time_s", "f8"), ("ended_utc", fstr(ENDED_UTC_LEN)),
+                      ("steps_completed", "i8"), ("has_exposure", "u1")]
                      + fields_dtype(ExposureSummary, prefix="exposure_"))
 
 #: per-sample raw datasets under /raw, all the same length, row r <-> sample of /raw/blocks.
@@ -92,3 +104,15 @@ def fixed(value: str, size: int) -> bytes:
     """``value`` as UTF-8 cut to at most ``size`` bytes (on a character boundary)."""
     raw = value.encode("utf-8")[:size]
     return raw.decode("utf-8", errors="ignore").encode("utf-8")
+
+
+def encode_row(dtype: np.dtype, values: tuple) -> np.ndarray:
+    """One row of a table: str values of fixed-size string fields encoded as UTF-8 and cut
+    to the field's size (on a character boundary)."""
+    out = []
+    for name, v in zip(dtype.names, values):
+        ftype = dtype.fields[name][0]
+        if ftype.kind == "S" and isinstance(v, str):
+            v = fixed(v, ftype.itemsize)
+        out.append(v)
+    return np.array(tuple(out), dtype=dtype)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
@@ -61,6 +62,7 @@ class Recording:
     head_m_s2: np.ndarray | None = None
     drive_v_peak: np.ndarray | None = None
     frequency_hz: np.ndarray | None = None
+    damaged: list[str] = field(default_factory=list)   # parts that could not be read
     _seqs: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     _sample_index: np.ndarray | None = field(default=None, repr=False)
 
@@ -80,11 +82,9 @@ class Recording:
         """Read the per-sample arrays (once) and return self."""
         if self.feet_m_s2 is None:
             with open_h5(self.path) as f:
-                n = self.n_samples
-                self.feet_m_s2 = f["raw/feet"][:n]
-                self.head_m_s2 = f["raw/head"][:n]
-                self.drive_v_peak = f["raw/drive_v_peak"][:n]
-                self.frequency_hz = f["raw/frequency_hz"][:n]
+                arrays = [_raw(f[f"raw/{name}"], self.n_samples, self.damaged)
+                          for name, _, _ in L.RAW_SAMPLE_DATASETS]
+            self.feet_m_s2, self.head_m_s2, self.drive_v_peak, self.frequency_hz = arrays
         return self
 
     def sample_index(self) -> np.ndarray:
@@ -118,17 +118,68 @@ class Recording:
             resumed_from=a.get("resumed_from") or None, first_step_index=self.first_step_index)
 
 
+def _raw(ds: h5py.Dataset, n: int, damaged: list[str]) -> np.ndarray:
+    """ds[:n]; chunks that cannot be read (damaged on disk) become NaN, noted in ``damaged``."""
+    try:
+        return ds[:n]
+    except (OSError, RuntimeError, ValueError):
+        out = np.full(n, np.nan, dtype=ds.dtype)
+        step = ds.chunks[0] if ds.chunks else 4096
+        bad = 0
+        for k in range(0, n, step):
+            try:
+                out[k:k + step] = ds[k:min(k + step, n)]
+            except (OSError, RuntimeError, ValueError):
+                bad += min(step, n - k)
+        damaged.append(f"{ds.name}: {bad} of {n} samples unreadable (NaN)")
+        warnings.warn(f"{ds.file.filename}: {damaged[-1]}", stacklevel=4)
+        return out
+
+
 def _json(f: h5py.File, name: str, default: Any) -> Any:
     if name not in f:
         return default
     return json.loads(L.text(f[name][()]))
 
 
-def _table(f: h5py.File, name: str, dtype: np.dtype) -> np.ndarray:
+def _table(f: h5py.File, name: str, dtype: np.dtype, damaged: list[str]) -> np.ndarray:
+    """The written rows of a table; if it cannot be read whole (damaged on disk), the rows that
+    can be read one by one, and a note in ``damaged``."""
     if name not in f:
         return np.zeros(0, dtype=dtype)
-    rows = f[name][:]
+    ds = f[name]
+    try:
+        rows = ds[:]
+    except (OSError, RuntimeError, ValueError) as exc:
+        good = []
+        for i in range(ds.shape[0]):
+            try:
+                good.append(ds[i])
+            except (OSError, RuntimeError, ValueError):
+                continue
+        rows = np.array(good, dtype=ds.dtype) if good else np.zeros(0, dtype=ds.dtype)
+        damaged.append(f"/{name}: {len(good)} of {ds.shape[0]} rows readable "
+                       f"({_first_line(exc)})")
     return rows[rows["seq"] > 0]
+
+
+def _salvage(damaged: list[str], what: str, default: Any, read: Any) -> Any:
+    try:
+        return read()
+    except (OSError, RuntimeError, ValueError, KeyError, TypeError) as exc:
+        damaged.append(f"{what}: unreadable ({_first_line(exc)})")
+        return default
+
+
+def _first_line(exc: BaseException) -> str:
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+
+def _data(text: str) -> dict[str, Any]:
+    try:
+        return json.loads(text or "{}")
+    except ValueError:
+        return {"_unparsed": text}
 
 
 def _str(v: Any) -> str:
@@ -162,18 +213,19 @@ def _read(p: Path, f: h5py.File) -> Recording:
                              f"({L.FORMAT_VERSION}); update wbvlab")
     # raw: parallel datasets cut to the shortest, blocks kept only where their samples exist
     n_raw = min(f[f"raw/{name}"].shape[0] for name, _, _ in L.RAW_SAMPLE_DATASETS)
-    blocks = _table(f, "raw/blocks", L.BLOCK_DTYPE)
+    damaged: list[str] = []
+    blocks = _table(f, "raw/blocks", L.BLOCK_DTYPE, damaged)
     blocks = blocks[blocks["row"] + blocks["n_samples"] <= n_raw]
     n_samples = int((blocks["row"] + blocks["n_samples"]).max()) if blocks.size else 0
 
-    ev_rows = _table(f, "events", L.EVENT_DTYPE)
+    ev_rows = _table(f, "events", L.EVENT_DTYPE, damaged)
     events = [Event(rig_time_s=float(r["rig_time_s"]), kind=_str(r["kind"]),
                     message=_str(r["message"]), wall_utc=_str(r["wall_utc"]),
-                    data=json.loads(_str(r["data_json"]) or "{}")) for r in ev_rows]
-    ex_rows = _table(f, "exposure", L.EXPOSURE_DTYPE)
+                    data=_data(_str(r["data_json"]))) for r in ev_rows]
+    ex_rows = _table(f, "exposure", L.EXPOSURE_DTYPE, damaged)
     ex_names = [x.name for x in dataclasses.fields(ExposureSummary)]
     exposure = [ExposureSummary(**{n: float(r[n]) for n in ex_names}) for r in ex_rows]
-    end_rows = _table(f, "end", L.END_DTYPE)
+    end_rows = _table(f, "end", L.END_DTYPE, damaged)
     end = None
     if end_rows.size:
         r = end_rows[-1]
@@ -185,16 +237,21 @@ def _read(p: Path, f: h5py.File) -> Recording:
     status = attrs.get("status", "running")
     if status == "running" and end is not None:
         status = end.status         # end row flushed, attribute not (cannot happen in v1 writer)
-    steps = _table(f, "steps", L.STEP_DTYPE)
+    steps = _table(f, "steps", L.STEP_DTYPE, damaged)
+    text = {name: _salvage(damaged, f"/{name}/source", "", lambda n=name: _str(f[f"{n}/source"][()]))
+            if f"{name}/source" in f else "" for name in ("subject", "protocol", "rig")}
+    plan = _salvage(damaged, "/plan/steps_json", [], lambda: _json(f, "plan/steps_json", []))
+    model = _salvage(damaged, "/subject/model/parameters_json", {},
+                     lambda: _json(f, "subject/model/parameters_json", {}))
+    truth = _salvage(damaged, "/rig/sim_truth_json", None, lambda: _json(f, "rig/sim_truth_json", None))
+    if damaged:
+        warnings.warn(f"{p}: damaged parts skipped: " + "; ".join(damaged), stacklevel=3)
     return Recording(
         path=p, attributes=attrs, status=status, steps=steps, events=events, exposure=exposure,
-        end=end, plan=tuple(_json(f, "plan/steps_json", [])),
-        subject_source=_str(f["subject/source"][()]) if "subject/source" in f else "",
-        protocol_source=_str(f["protocol/source"][()]) if "protocol/source" in f else "",
-        rig_source=_str(f["rig/source"][()]) if "rig/source" in f else "",
-        model_parameters=_json(f, "subject/model/parameters_json", {}),
-        sim_truth=_json(f, "rig/sim_truth_json", None), blocks=blocks,
-        sample_rate_hz=float(attrs.get("sample_rate_hz", np.nan)), n_samples=n_samples,
+        end=end, plan=tuple(plan), subject_source=text["subject"],
+        protocol_source=text["protocol"], rig_source=text["rig"], model_parameters=model,
+        sim_truth=truth, blocks=blocks, sample_rate_hz=float(attrs.get("sample_rate_hz", np.nan)),
+        n_samples=n_samples, damaged=damaged,
         _seqs={"steps": steps["seq"], "events": ev_rows["seq"], "exposure": ex_rows["seq"],
                "end": end_rows["seq"][-1:]})
 

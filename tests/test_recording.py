@@ -438,3 +438,35 @@ def test_empty_block_and_a_recording_with_a_wrong_object(tmp_path):
         f.create_group("raw/head")
     with pytest.raises(RecordingError, match="damaged recording"):
         read_recording(path)
+
+
+def test_damaged_parts_are_skipped_not_the_recording(tmp_path, monkeypatch):
+    """A table or raw chunk that HDF5 cannot read (checksum error on disk) costs that part,
+    with a warning and a note in Recording.damaged; the steps and the rest still come back."""
+    path = tmp_path / "rec.h5"
+    recs = list(synthetic_session(3))
+    write(path, recs)
+    real = h5py.Dataset.__getitem__
+
+    def flaky(self, key):
+        whole = key == slice(None) or key == slice(None, None, None)
+        if self.name == "/events" and (whole or key == 1):
+            raise OSError("Can't synchronously read data (bad heap index)")
+        if self.name == "/raw/head" and isinstance(key, slice) and key.start in (None, 0):
+            raise OSError("Can't synchronously read data (incorrect metadata checksum)")
+        return real(self, key)
+    monkeypatch.setattr(h5py.Dataset, "__getitem__", flaky)
+    with pytest.warns(UserWarning, match="damaged"):
+        rec = read_recording(path)
+    assert len(rec.steps) == 3 and rec.status == "completed"
+    events = [r for r in recs if isinstance(r, Event)]
+    assert rec.events == [events[0]] + events[2:]            # row 1 lost, the others kept
+    assert any("/events: 3 of 4 rows" in d for d in rec.damaged)
+    with pytest.warns(UserWarning, match="unreadable"):
+        rec.load_raw()
+    n = rec.n_samples
+    assert np.isnan(rec.head_m_s2[:4096]).all() and rec.head_m_s2.size == n
+    want = np.concatenate([r.head_m_s2 for r in recs if isinstance(r, RawBlock)])
+    np.testing.assert_array_equal(rec.head_m_s2[4096:], want[4096:])
+    np.testing.assert_array_equal(rec.feet_m_s2,
+                                  np.concatenate([r.feet_m_s2 for r in recs if isinstance(r, RawBlock)]))
