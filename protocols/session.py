@@ -359,7 +359,11 @@ def _run(opt, inp, cfg, speed, exposure_before, warning, out, sim) -> int:
         print(f"wbv: rig fault: {exc} (nothing moved, no recording)", file=sys.stderr, flush=True)
         return EXIT_ABORTED
     try:
-        opt.out_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            opt.out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise SweepInputError(f"--out: {opt.out_dir}: cannot create the folder "
+                                  f"({exc.strerror or exc})") from None
         path = _recording_path(opt.out_dir, inp.subject.id)
         sinks = [HDF5Sink(path), ConsoleSink(out)]
         sim_truth = None

@@ -12,6 +12,7 @@ import pytest
 from daq.errors import DeviceTimeout
 from protocols import records as R
 from protocols.engine import EngineOptions, Operator, SweepEngine
+from protocols.safety import OperatorAbort
 from protocols.level import GainMemory, LevelController, fit_amplitude
 from protocols.plan import make_plan
 from protocols.spec import load_protocol, parse_protocol
@@ -241,3 +242,15 @@ def test_motion_conditions_abort_mid_measurement(what):
     fault = next(e for e in sink.of(R.Event) if e.kind == "fault")
     assert fault.rig_time_s - state["t"] <= 1.2          # seen within about a second
     assert not rig.exciter.on and rig.exciter.actual == 0.0
+
+
+def test_operator_gone_at_rest_aborts_with_drive_off():
+    class Gone(Operator):
+        interactive = True
+
+        def confirmed(self):
+            raise OperatorAbort("stdin closed while waiting for the operator (use --yes)")
+    eng, rig, sink = make_engine(operator=Gone())
+    end = eng.run()
+    assert end.status == "aborted" and "stdin closed" in end.reason and end.steps_completed == 3
+    assert not rig.exciter.on and sink.closed == 1

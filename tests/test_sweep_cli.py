@@ -131,7 +131,7 @@ BAD_PROTOCOLS = {
 
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("case", [*BAD_PROTOCOLS, "no-protocol", "no-subject", "speed-real-rig",
-                                  "bad-fault", "resume-not-recording"])
+                                  "bad-rig-file", "bad-fault", "resume-not-recording"])
 def test_refused_inputs_exit_2_no_file(tmp_path, case):
     prot = tiny_protocol(tmp_path)
     args = ["--subject", "us-50th-male", "--protocol", str(prot), "--speed", "20", "--yes",
@@ -150,6 +150,10 @@ def test_refused_inputs_exit_2_no_file(tmp_path, case):
         (tmp_path / "rig.toml").write_text("name = 'x'\n")
         args += ["--rig", str(tmp_path / "rig.toml")]
         want = "--speed"
+    elif case == "bad-rig-file":
+        (tmp_path / "rig.toml").write_text("name = 'x'\n")
+        args = [a for a in args if a not in ("--speed", "20")] + ["--rig", str(tmp_path / "rig.toml")]
+        want = "rig.toml"
     elif case == "bad-fault":
         args += ["--sim-fault", "meteor@3"]
         want = "meteor"
