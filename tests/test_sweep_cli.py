@@ -335,3 +335,44 @@ def test_todays_earlier_exposure_counts(tmp_path):
                           "--yes", "--out", "rec"], tmp_path)
     assert code == 0, err
     assert "warning" in err and "action value" in err
+
+
+@pytest.mark.timeout(120)
+def test_explicit_rig_file_drives_that_rig(tmp_path):
+    """Real hardware is reached only through an explicit rig file: here one that names the
+    ports of a simulated rig started separately (at 5x, which the sweep does not know: it runs
+    with the watchdog and timeouts of real time)."""
+    from sim_hardware import SimRigProcess
+    with SimRigProcess(["--speed", "5"]) as proc:
+        ann = proc.announcement
+        can = ann["can"]
+        (tmp_path / "rig.toml").write_text(f"""
+name = "bench rig"
+[exciter]
+url = "{ann['serial_port']}"
+[can]
+interface = "{can['interface']}"
+channel = "{can['channel']}"
+host = "{can['host']}"
+port = {can['port']}
+[acquisition]
+stream_timeout_s = 1.0
+[nodes.feet]
+message = "FEET_ACCEL"
+node_id = 1
+[nodes.head]
+message = "HEAD_ACCEL"
+node_id = 2
+[limits]
+max_drive_v_peak = 8.0
+max_displacement_m_peak = 0.025
+""")
+        prot = tiny_protocol(tmp_path, freqs=(6.0, 12.0), rest_after=10, measure_s=0.5)
+        code, out, err = run(["--subject", "us-50th-male", "--protocol", str(prot), "--rig",
+                              str(tmp_path / "rig.toml"), "--yes", "--out", "rec"], tmp_path)
+    assert code == 0, err
+    rec = read_recording(tmp_path / out.strip().splitlines()[-1].split()[1])
+    assert rec.status == "completed" and len(rec.steps) == 2
+    assert 'name = "bench rig"' in rec.rig_source and rec.sim_truth is None
+    start = next(e for e in rec.events if e.kind == "start")
+    assert "watchdog 2 s" in start.message
