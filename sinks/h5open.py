@@ -4,6 +4,8 @@ Plain read-only first; a file HDF5 marks as still open for writing (a live or ki
 writer) is opened with SWMR read, after checking that it is not truncated, and with HDF5's
 metadata read attempts limited: its SWMR reader skips the end-of-file check and then retries
 damaged metadata for minutes (measured: 90 s and more on a truncated copy).
+Parts that still cannot be read are salvaged (``read_table``, ``read_raw``, ``salvage``): the
+rest of the file is returned, and the damage is noted.
 """
 from __future__ import annotations
 
@@ -11,10 +13,12 @@ import ctypes
 import ctypes.util
 import os
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
 import h5py
+import numpy as np
 
 
 class RecordingError(Exception):
@@ -94,3 +98,50 @@ def _limit_read_attempts(fapl: Any) -> None:
 
 
 _set_attempts: Any = None
+
+
+def read_table(f: h5py.File, name: str, dtype: np.dtype, damaged: list[str]) -> np.ndarray:
+    """The written rows of a table; if it cannot be read whole (damaged on disk), the rows that
+    can be read one by one, and a note in ``damaged``."""
+    if name not in f:
+        return np.zeros(0, dtype=dtype)
+    ds = f[name]
+    try:
+        rows = ds[:]
+    except (OSError, RuntimeError, ValueError) as exc:
+        good = []
+        for i in range(ds.shape[0]):
+            try:
+                good.append(ds[i])
+            except (OSError, RuntimeError, ValueError):
+                continue
+        rows = np.array(good, dtype=ds.dtype) if good else np.zeros(0, dtype=ds.dtype)
+        damaged.append(f"/{name}: {len(good)} of {ds.shape[0]} rows readable "
+                       f"({_first_line(exc)})")
+    return rows[rows["seq"] > 0]
+
+
+def salvage(damaged: list[str], what: str, default: Any, read: Any) -> Any:
+    try:
+        return read()
+    except (OSError, RuntimeError, ValueError, KeyError, TypeError) as exc:
+        damaged.append(f"{what}: unreadable ({_first_line(exc)})")
+        return default
+
+
+def read_raw(ds: h5py.Dataset, n: int, damaged: list[str]) -> np.ndarray:
+    """ds[:n]; chunks that cannot be read (damaged on disk) become NaN, noted in ``damaged``."""
+    try:
+        return ds[:n]
+    except (OSError, RuntimeError, ValueError):
+        out = np.full(n, np.nan, dtype=ds.dtype)
+        step = ds.chunks[0] if ds.chunks else 4096
+        bad = 0
+        for k in range(0, n, step):
+            try:
+                out[k:k + step] = ds[k:min(k + step, n)]
+            except (OSError, RuntimeError, ValueError):
+                bad += min(step, n - k)
+        damaged.append(f"{ds.name}: {bad} of {n} samples unreadable (NaN)")
+        warnings.warn(f"{ds.file.filename}: {damaged[-1]}", stacklevel=4)
+        return out

@@ -26,6 +26,7 @@ from protocols.records import (Event, ExposureSummary, RawBlock, SessionEnded, S
                                StepResult)
 from sinks import layout as L
 from sinks.h5open import RecordingError, open_h5
+from sinks.h5open import read_raw as _raw, read_table as _table, salvage as _salvage
 
 __all__ = ["Recording", "RecordingError", "read_recording", "records", "open_h5",
            "completed_steps", "next_step_index", "exposures_today", "exposure_from_raw"]
@@ -78,6 +79,12 @@ class Recording:
         """True when the session never ended: its writer died, or is still writing."""
         return self.status == "running"
 
+    @property
+    def writer_alive(self) -> bool | None:
+        """False once the session ended; None (unknown) while the status is running: the file
+        cannot tell a live writer from a dead one."""
+        return None if self.interrupted else False
+
     def load_raw(self) -> "Recording":
         """Read the per-sample arrays (once) and return self."""
         if self.feet_m_s2 is None:
@@ -102,6 +109,15 @@ class Recording:
         sel = (idx >= first_sample) & (idx <= last_sample)
         return self.feet_m_s2[sel], self.head_m_s2[sel]
 
+    def rig_time_s(self) -> np.ndarray:
+        """Rig time of every raw row, s (sample index / sample rate)."""
+        return self.sample_index() / self.sample_rate_hz
+
+    def step_window(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """(feet, head) m/s² of the measurement window of row ``i`` of ``steps``."""
+        row = self.steps[i]
+        return self.raw_window(int(row["first_sample"]), int(row["last_sample"]))
+
     def step_results(self) -> list[StepResult]:
         names = [f.name for f in dataclasses.fields(StepResult)]
         return [StepResult(**{n: row[n].item() for n in names}) for row in self.steps]
@@ -118,61 +134,10 @@ class Recording:
             resumed_from=a.get("resumed_from") or None, first_step_index=self.first_step_index)
 
 
-def _raw(ds: h5py.Dataset, n: int, damaged: list[str]) -> np.ndarray:
-    """ds[:n]; chunks that cannot be read (damaged on disk) become NaN, noted in ``damaged``."""
-    try:
-        return ds[:n]
-    except (OSError, RuntimeError, ValueError):
-        out = np.full(n, np.nan, dtype=ds.dtype)
-        step = ds.chunks[0] if ds.chunks else 4096
-        bad = 0
-        for k in range(0, n, step):
-            try:
-                out[k:k + step] = ds[k:min(k + step, n)]
-            except (OSError, RuntimeError, ValueError):
-                bad += min(step, n - k)
-        damaged.append(f"{ds.name}: {bad} of {n} samples unreadable (NaN)")
-        warnings.warn(f"{ds.file.filename}: {damaged[-1]}", stacklevel=4)
-        return out
-
-
 def _json(f: h5py.File, name: str, default: Any) -> Any:
     if name not in f:
         return default
     return json.loads(L.text(f[name][()]))
-
-
-def _table(f: h5py.File, name: str, dtype: np.dtype, damaged: list[str]) -> np.ndarray:
-    """The written rows of a table; if it cannot be read whole (damaged on disk), the rows that
-    can be read one by one, and a note in ``damaged``."""
-    if name not in f:
-        return np.zeros(0, dtype=dtype)
-    ds = f[name]
-    try:
-        rows = ds[:]
-    except (OSError, RuntimeError, ValueError) as exc:
-        good = []
-        for i in range(ds.shape[0]):
-            try:
-                good.append(ds[i])
-            except (OSError, RuntimeError, ValueError):
-                continue
-        rows = np.array(good, dtype=ds.dtype) if good else np.zeros(0, dtype=ds.dtype)
-        damaged.append(f"/{name}: {len(good)} of {ds.shape[0]} rows readable "
-                       f"({_first_line(exc)})")
-    return rows[rows["seq"] > 0]
-
-
-def _salvage(damaged: list[str], what: str, default: Any, read: Any) -> Any:
-    try:
-        return read()
-    except (OSError, RuntimeError, ValueError, KeyError, TypeError) as exc:
-        damaged.append(f"{what}: unreadable ({_first_line(exc)})")
-        return default
-
-
-def _first_line(exc: BaseException) -> str:
-    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
 
 
 def _data(text: str) -> dict[str, Any]:

@@ -79,6 +79,12 @@ def test_round_trip_every_field(tmp_path):
     s = steps[3]
     f_win, h_win = rec.raw_window(s.first_sample, s.last_sample)
     np.testing.assert_array_equal(f_win, feet[s.first_sample:s.last_sample + 1])
+    f2, h2 = rec.step_window(3)
+    np.testing.assert_array_equal(f2, f_win)
+    np.testing.assert_array_equal(h2, np.concatenate([b.head_m_s2 for b in blocks])[
+        s.first_sample:s.last_sample + 1])
+    np.testing.assert_allclose(rec.rig_time_s()[[0, 1500]], [0.0, 1.5])
+    assert rec.writer_alive is False
     assert rec.model_parameters == start.model_parameters and rec.sim_truth == start.sim_truth
 
 
@@ -116,7 +122,7 @@ def test_status_transitions(tmp_path, status):
     recs = list(synthetic_session(3, status=status))
     sink = write(path, recs[:-1], close=False)
     assert read_recording(path).status == "running"          # live file, seen by a reader
-    assert read_recording(path).interrupted
+    assert read_recording(path).interrupted and read_recording(path).writer_alive is None
     sink.handle(recs[-1])
     rec = read_recording(path)                                 # ended, writer not yet closed
     assert rec.status == status and rec.attributes["end_reason"] == f"synthetic {status}"
