@@ -10,7 +10,6 @@ rest of the file is returned, and the damage is noted.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import os
 import time
 import warnings
@@ -80,21 +79,36 @@ def _open_swmr(p: Path) -> h5py.File:
 
 
 def _limit_read_attempts(fapl: Any) -> None:
-    """H5Pset_metadata_read_attempts through ctypes on h5py's own libhdf5 (h5py does not
-    expose it); silently skipped where that library cannot be found."""
+    """H5Pset_metadata_read_attempts through ctypes (h5py does not expose it), on the very
+    libhdf5 this process has loaded for h5py (found in /proc/self/maps, else h5py's bundled
+    copy); silently skipped where that library cannot be found."""
     global _set_attempts
     if _set_attempts is None:
         _set_attempts = False
         try:
-            libs = Path(h5py.__file__).resolve().parent.parent / "h5py.libs"
-            cands = sorted(libs.glob("libhdf5-*.so*")) or [ctypes.util.find_library("hdf5")]
-            fn = ctypes.CDLL(str(cands[0])).H5Pset_metadata_read_attempts
+            fn = ctypes.CDLL(_loaded_libhdf5()).H5Pset_metadata_read_attempts
             fn.argtypes, fn.restype = [ctypes.c_int64, ctypes.c_uint], ctypes.c_int
             _set_attempts = fn
-        except (OSError, AttributeError, IndexError, TypeError):
+        except (OSError, AttributeError, TypeError):
             pass
     if _set_attempts:
         _set_attempts(fapl.id, _READ_ATTEMPTS)
+
+
+def _loaded_libhdf5() -> str:
+    try:
+        with open("/proc/self/maps", encoding="utf-8", errors="replace") as fh:
+            for line in fh:
+                path = line.split()[-1] if line.strip() else ""
+                name = os.path.basename(path)
+                if name.startswith("libhdf5") and "_hl" not in name and ".so" in name:
+                    return path
+    except OSError:
+        pass
+    libs = sorted((Path(h5py.__file__).resolve().parent.parent / "h5py.libs").glob("libhdf5-*.so*"))
+    if libs:
+        return str(libs[0])
+    raise OSError("libhdf5 of h5py not found")
 
 
 _set_attempts: Any = None

@@ -157,7 +157,7 @@ def test_reader_while_writer_alive(tmp_path):
     assert np.isfinite(rec.feet_m_s2).sum() > 0
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(60, method="thread")      # a hang inside HDF5's C code ignores signals
 def test_truncated_file_fails_fast(tmp_path):
     """A truncated copy (e.g. a half-finished copy to a USB stick) must not hang the reader."""
     path = tmp_path / "src.h5"
@@ -171,3 +171,30 @@ def test_truncated_file_fails_fast(tmp_path):
         with pytest.raises(RecordingError):
             read_recording(cut)
         assert time.monotonic() - t0 < 5.0
+
+
+@pytest.mark.timeout(60, method="thread")
+def test_swmr_read_attempts_are_limited(tmp_path):
+    """Past the truncation check (as if a file were damaged in place), HDF5's SWMR reader
+    must give up within seconds, not retry for minutes."""
+    from sinks.h5open import _open_swmr
+    from sinks.hdf5 import HDF5Sink
+    from sinks.synthetic import synthetic_session
+    path = tmp_path / "src.h5"
+    sink = HDF5Sink(path)
+    for rec in synthetic_session(3):
+        sink.handle(rec)
+    sink.close()
+    data = path.read_bytes()
+    failed = 0
+    for frac in (0.2, 1 / 3, 0.5, 0.8):
+        cut = tmp_path / f"cut{frac:.2f}.h5"
+        cut.write_bytes(data[: int(len(data) * frac)])
+        t0 = time.monotonic()
+        try:
+            with _open_swmr(cut) as f:
+                f.visititems(lambda name, obj: obj[()] if hasattr(obj, "shape") else None)
+        except (OSError, RuntimeError, KeyError):
+            failed += 1
+        assert time.monotonic() - t0 < 5.0, frac
+    assert failed >= 1                     # the damage was seen, and quickly
