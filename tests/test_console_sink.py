@@ -117,3 +117,21 @@ def test_print_recording_path():
     print_recording_path("a/b.h5", out, "completed")
     assert out.getvalue() == "recording: a/b.h5 (completed)\n"
     assert hms(3725.9) == "1:02:05" and hms(float("nan")) == "?:??:??"
+
+
+def test_replayed_recording_prints_what_the_live_session_printed(tmp_path):
+    """Live and replay are one code path: records() of the file through a new ConsoleSink."""
+    from sinks.hdf5 import HDF5Sink
+    from sinks.reader import records
+    recs = list(synthetic_session(5, status="aborted"))
+    recs.insert(40, Event(3.3, "fault", "E-stop pressed", data={"fault": "estop"}))
+    path = tmp_path / "rec.h5"
+    live_out = io.StringIO()
+    sinks = [HDF5Sink(path), ConsoleSink(live_out)]
+    for r in recs:
+        for s in sinks:
+            s.handle(r)
+    for s in sinks:
+        s.close()
+    replay, _ = run(records(path))
+    assert replay == live_out.getvalue() and "!!! FAULT" in replay and "step   5/5" in replay
