@@ -249,8 +249,8 @@ def _check_options(opt: SweepOptions) -> None:
             raise SweepInputError("--sim-subject/--sim-fault: only for the simulated rig (--rig sim)")
     if opt.speed is not None and not (0 < opt.speed <= 1000 and math.isfinite(opt.speed)):
         raise SweepInputError(f"--speed: must be > 0 and <= 1000 (got {opt.speed:g})")
-    if opt.variant not in (1, 2, 3):
-        raise SweepInputError(f"--variant: must be 1, 2 or 3 (got {opt.variant})")
+    if opt.variant not in (1, 2, 3, 4):
+        raise SweepInputError(f"--variant: must be 1, 2, 3 or 4 (got {opt.variant})")
     if opt.out_dir.exists() and not opt.out_dir.is_dir():
         raise SweepInputError(f"--out: {opt.out_dir} exists and is not a folder")
 
@@ -260,7 +260,7 @@ def _rig_limits(cfg: Any) -> dict:
     return {"max_drive_v_peak": lim.max_drive_v_peak,
             "max_displacement_m_peak": lim.max_displacement_m_peak,
             "min_frequency_hz": lim.min_frequency_hz, "max_frequency_hz": lim.max_frequency_hz,
-            "max_acceleration_m_s2_peak": lim.max_feet_m_s2_peak}
+            "max_feet_m_s2_peak": lim.max_feet_m_s2_peak}
 
 
 def _recording_path(out_dir: Path, subject_id: str) -> Path:
@@ -281,9 +281,13 @@ def _exposure_check(inp: _Inputs, opt: SweepOptions) -> tuple[tuple[float, float
     from sinks.reader import exposures_today
     import warnings
     today = _dt.datetime.now(_dt.timezone.utc).date()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+    # A recording that cannot be read is left out of today's exposure: the operator must see
+    # that (it may hide exposure of this subject), so every warning is passed on, not silenced.
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         earlier = exposures_today(opt.out_dir, inp.subject.id, today) if opt.out_dir.is_dir() else []
+    for w in caught:
+        print(f"wbv: warning: today's exposure: {w.message}", file=sys.stderr)
     predicted = predicted_exposure(inp.plan[inp.first:])
     check = check_exposure(predicted, earlier, inp.protocol.exposure)
     if check.status == "refuse":
@@ -323,6 +327,11 @@ def run_sweep(opt: SweepOptions, out: TextIO | None = None, err: TextIO | None =
             # time, where host scheduling jitter (tens of ms on a busy machine) is not a fault
             cfg = dataclasses.replace(cfg, stream_timeout_s=max(cfg.stream_timeout_s,
                                                                 0.025 * speed))
+            # the serial reply timeout is wall time: scale it so that a silent controller is
+            # still reported within ~1 s of rig time (floor 50 ms: pty round trips are
+            # p99 <= 5 ms under load, see benchmarks/bench_acquisition.py)
+            cfg = dataclasses.replace(cfg, exciter=dataclasses.replace(
+                cfg.exciter, timeout_s=max(0.05, min(cfg.exciter.timeout_s, 1.0 / speed))))
         else:
             speed = 1.0
             cfg = load_rig_config(opt.rig)
@@ -398,7 +407,13 @@ def _run(opt, inp, cfg, speed, exposure_before, warning, out, sim) -> int:
             return EXIT_COMPLETED
         return EXIT_INTERRUPTED if engine.interrupted else EXIT_ABORTED
     finally:
-        rig.close()
+        try:
+            rig.close()
+        except DaqError as exc:
+            # the engine has already stopped the drive (or said loudly that it could not);
+            # a controller that is gone cannot acknowledge the final ABOR: say so, no traceback
+            print(f"wbv: rig fault while closing: {exc} - CHECK THAT THE DRIVE IS OFF",
+                  file=sys.stderr, flush=True)
 
 
 def _install_pause_signal(engine: SweepEngine):

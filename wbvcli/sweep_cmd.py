@@ -37,7 +37,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--sim-fault", action="append", default=[], metavar="SPEC",
                    help="simulated rig only: inject a fault, NAME@T (rig time s); repeatable")
     p.add_argument("--variant", type=int, default=3, metavar="N",
-                   help="model variant used for the prediction (1-3, default 3)")
+                   help="model variant used for the prediction (1-4, default 3)")
     p.add_argument("--seed", type=int, default=0, metavar="N", help="simulated rig's noise seed")
     p.set_defaults(func=run)
     return p

@@ -1,0 +1,42 @@
+"""`wbv sweep` at the seams between the parts: what the operator sees when the controller dies
+mid-sweep, and when an earlier recording of the day cannot be read for the exposure check."""
+from __future__ import annotations
+
+import pytest
+
+from sinks.reader import read_recording
+from test_sweep_cli import recordings, run
+
+
+@pytest.mark.timeout(120)
+def test_controller_silent_mid_sweep_aborts_with_one_line_no_traceback(tmp_path):
+    out = tmp_path / "rec"
+    # at --speed 5 the sweep's start-up (about 1-2 s of wall time) is 5-10 s of rig time, so a
+    # silence at 30 s of rig time falls inside the quick sweep (about 45 s of rig time)
+    status, stdout, stderr = run(["--subject", "us-50th-male", "--protocol", "quick",
+                                  "--speed", "5", "--yes", "--out", str(out),
+                                  "--sim-fault", "serial_silence@30"], tmp_path)
+    assert status == 3, (stdout, stderr)
+    assert "Traceback" not in stderr, stderr
+    assert all(line.startswith("wbv: ") for line in stderr.splitlines() if line.strip()), stderr
+    assert "CHECK THAT THE DRIVE IS OFF" in stderr   # the final ABOR cannot be acknowledged
+    assert stdout.strip().splitlines()[-1].endswith("(aborted)")
+    (path,) = recordings(out)
+    rec = read_recording(path)
+    assert rec.status == "aborted" and rec.attributes["status"] == "aborted"
+    faults = [e for e in rec.events if e.kind == "fault"]
+    assert faults and "DeviceTimeout" in faults[0].message
+    # the drive did stop: the controller's own watchdog ended the motion (seen on the feet)
+    assert any(e.kind == "abort" and "went quiet" in e.message for e in rec.events)
+
+
+@pytest.mark.timeout(120)
+def test_unreadable_recording_of_the_day_is_reported_not_silenced(tmp_path):
+    out = tmp_path / "rec"
+    out.mkdir()
+    (out / "us-50th-male-broken.h5").write_bytes(b"not an HDF5 file at all" * 10)
+    status, stdout, stderr = run(["--subject", "us-50th-male", "--protocol", "quick",
+                                  "--speed", "20", "--yes", "--out", str(out)], tmp_path)
+    assert status == 0, (stdout, stderr)
+    warned = [l for l in stderr.splitlines() if l.startswith("wbv: warning: today's exposure:")]
+    assert warned and "us-50th-male-broken.h5" in warned[0], stderr
