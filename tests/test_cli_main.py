@@ -1,0 +1,32 @@
+"""The `wbv` dispatcher itself: user errors are one line with exit 2, a closed pipe is quiet."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def wbv(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "wbvcli", *args], cwd=REPO, text=True,
+                          capture_output=True, timeout=60, **kw)
+
+
+def test_unknown_command_is_a_usage_error():
+    r = wbv("no-such-command")
+    assert r.returncode == 2 and "invalid choice" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_output_into_a_closed_pipe_is_quiet():
+    # a reader that stops after the first line, as `| head -1` does
+    p = subprocess.Popen([sys.executable, "-m", "wbvcli", "model", "response", "us-50th-male",
+                          "--freqs", "1:80:0.01"], cwd=REPO, text=True,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    first = p.stdout.readline()
+    p.stdout.close()
+    err = p.stderr.read()
+    p.wait(timeout=60)
+    assert first.startswith("#")
+    assert "Traceback" not in err and "BrokenPipe" not in err, err
+    assert p.returncode == 141
