@@ -19,7 +19,6 @@ import traceback
 import numpy as np
 
 import model
-from daq import exciter_protocol as P
 from daq import frames as F
 from sim_hardware.controller import ExciterController
 from sim_hardware.faults import FAULTS, FaultSpec, make_fault, parse_fault
@@ -337,7 +336,7 @@ class SimRig:
         y = np.concatenate(outs)
         n = y.shape[0]
         t = (first + np.arange(n)) / self.fs
-        recs, stamps = [], []
+        recs = []
         with self._lock:
             loss = self.active.get("can_loss")
             for name, col in (("feet", OUT_FEET), ("head", OUT_HEAD)):

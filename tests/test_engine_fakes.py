@@ -5,10 +5,10 @@ T(f) * feet, white noise; the drive ramps at the slew; ABOR ramps at 50 V/s."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
+from daq.acquisition import Block
 from daq.errors import DeviceFault, DeviceTimeout
 from daq.exciter import ExciterStatus
 
@@ -122,14 +122,6 @@ class FakeExciter:
             self.on, self.tripped, self.actual = False, True, 0.0
 
 
-@dataclass
-class FakeBlock:
-    first_sample: int
-    sample_rate_hz: float
-    feet_m_s2: np.ndarray
-    head_m_s2: np.ndarray
-    lost_samples: int = 0
-    clipping: bool = False
 
 
 class FakeAcquisition:
@@ -170,7 +162,7 @@ class FakeAcquisition:
             head *= rig.head_scale
         if rig.swap:
             feet, head = head, feet
-        blk = FakeBlock(self.n, fs, feet, head)
+        blk = Block(self.n, fs, feet, head)
         self.n += n
         for hook in list(rig.hooks):
             hook(rig)
