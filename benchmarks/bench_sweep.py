@@ -17,7 +17,6 @@ Prints:
 from __future__ import annotations
 
 import argparse
-import math
 import subprocess
 import sys
 import tempfile

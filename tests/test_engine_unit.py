@@ -9,13 +9,12 @@ import math
 import numpy as np
 import pytest
 
-from daq.errors import DeviceTimeout
 from protocols import records as R
 from protocols.engine import EngineOptions, Operator, SweepEngine
 from protocols.safety import OperatorAbort
 from protocols.level import GainMemory, LevelController, fit_amplitude
 from protocols.plan import make_plan
-from protocols.spec import load_protocol, parse_protocol
+from protocols.spec import load_protocol
 from test_engine_fakes import FakeRig, ListSink, default_t
 
 pytestmark = pytest.mark.timeout(60)
