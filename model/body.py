@@ -409,6 +409,9 @@ def _notes(variant: int, convention: str, s: Subject) -> list[str]:
     if s.segment_overrides:
         n.append("segment values from the subject file for: "
                  + " ".join(x for x in SEGMENT_NAMES if x in s.segment_overrides))
+        if variant == 4 and all(x in s.segment_overrides for x in SEGMENT_NAMES):
+            n.append("Model 4: every segment's mass and stiffness come from the subject file, "
+                     "so Table 3.3's shapes do not apply: this model equals Model 1 of the file.")
     return n
 
 

@@ -200,3 +200,12 @@ def test_model_imports_nothing_of_the_project():
         text = p.read_text()
         for pkg in ("wbvcli", "daq", "protocols", "sim_hardware", "sinks"):
             assert f"import {pkg}" not in text and f"from {pkg}" not in text, (p, pkg)
+
+
+def test_variant_4_on_a_segment_table_says_it_equals_model_1():
+    from model import build_model, load_subject, resolve_subject
+    subject = load_subject(resolve_subject("us-50th-male-table-3.4"))
+    m4, m1 = build_model(subject, variant=4), build_model(subject, variant=1)
+    assert any("equals Model 1" in n for n in m4.notes)
+    assert not any("equals Model 1" in n for n in m1.notes)
+    assert (m4.natural_frequencies_hz() == m1.natural_frequencies_hz()).all()
