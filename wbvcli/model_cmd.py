@@ -124,8 +124,16 @@ def cmd_describe(args) -> int:
     for k in model.springs:
         out.write(f"{k.name:6s} {k.between[0] + '-' + k.between[1]:10s} "
                   f"{k.stiffness_kN_per_m:10.3f} {k.damping_N_s_per_m:10.2f}\n")
+    from model import leg_and_trunk
+    lt = leg_and_trunk(model)
     out.write("\nnatural frequencies (Hz, undamped): "
-              + ", ".join(f"{f:.2f}" for f in d["natural_frequencies_hz"]) + "\n\nnotes:\n")
+              + ", ".join(f"{f:.2f}" for f in d["natural_frequencies_hz"]) + "\n")
+    out.write(f"leg (K9,K11,K13 in series): {lt.leg_stiffness_N_per_m / 1e3:.2f} kN/m, "
+              f"zeta {lt.leg_damping_ratio:.3f} (m_leg {lt.leg_mass_kg:.2f} kg); lower leg+foot "
+              f"zeta {lt.lower_leg_foot_damping_ratio:.3f}; upper+lower leg zeta "
+              f"{lt.upper_lower_leg_damping_ratio:.3f}\n"
+              f"trunk (K1,K2,K3,K8 in series): {lt.trunk_stiffness_N_per_m / 1e3:.3f} kN/m\n"
+              "\nnotes:\n")
     for n in model.notes:
         out.write(f"- {n}\n")
     return 0
