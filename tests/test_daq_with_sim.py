@@ -62,7 +62,11 @@ def test_identify_round_trips_and_aligned_blocks_of_both_nodes(rig):
     assert feet > 20 * amplitude_at(quiet.feet_m_s2, 8.0) and head > 0.2 * feet
     assert acq.counters["feet"]["lost_frames"] == acq.counters["head"]["lost_frames"] == 0
     ex.abort()                               # ramps down at 50 V/s, then output off
-    acq.read_block(200)
+    # wait 0.1 s of rig time after the ABOR on the sample clock (0.5 V at 50 V/s takes 10 ms);
+    # blocks already buffered may predate the ABOR, so reading a fixed count is not enough
+    at_abort = acq.newest_sample()
+    while acq.read_block(50).first_sample < at_abort + 100:
+        pass
     assert ex.output_on() is False and ex.actual_amplitude() == 0.0
 
 
