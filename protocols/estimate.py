@@ -131,13 +131,19 @@ def sine_fit(x, fs: float, f: float, *, harmonics: int = HARMONICS, first_sample
                    u_phase_rad=u_ph, harmonics=harm, thd=thd, snr_db=snr)
 
 
-def _wrap_deg(d: float) -> float:
-    w = math.fmod(d, 360.0)
+def wrap_deg(phase_deg: float) -> float:
+    """An angle in degrees wrapped to (-180, 180]."""
+    w = math.fmod(phase_deg, 360.0)
     if w <= -180.0:
         w += 360.0
     elif w > 180.0:
         w -= 360.0
     return w
+
+
+def phase_deg(z: complex) -> float:
+    """arg(z) in degrees, in (-180, 180] (atan2 alone may give -180)."""
+    return wrap_deg(math.degrees(math.atan2(z.imag, z.real)))
 
 
 def estimate_step(feet, head, fs: float, f: float, *, first_sample: int = 0,
@@ -164,7 +170,7 @@ def estimate_step(feet, head, fs: float, f: float, *, first_sample: int = 0,
     # u(T)² = (u_H/|F|)² + (T u_F/|F|)²  (first-order propagation; finite also when |H| = 0)
     u_t = math.hypot(H.u_amplitude_peak, T * F.u_amplitude_peak) / F.amplitude_peak
     u_ph = math.degrees(math.hypot(H.u_phase_rad, F.u_phase_rad))
-    return StepEstimate(transmissibility=T, phase_deg=_wrap_deg(math.degrees(math.atan2(ratio.imag, ratio.real))),
+    return StepEstimate(transmissibility=T, phase_deg=phase_deg(ratio),
                         u_transmissibility=u_t, u_phase_deg=u_ph,
                         feet_m_s2_peak=F.amplitude_peak, head_m_s2_peak=H.amplitude_peak,
                         snr_db=H.snr_db, snr_feet_db=F.snr_db, thd_feet=F.thd, thd_head=H.thd,

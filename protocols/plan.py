@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from protocols.estimate import phase_deg
 from protocols.spec import CEILINGS, Protocol
 
 #: assumed motion time per step for level convergence (ramp to level + 1-3 updates):
@@ -72,14 +73,6 @@ class Step:
         return asdict(self)
 
 
-def wrap_deg(phase_deg: float) -> float:
-    """An angle in degrees wrapped to (-180, 180]."""
-    w = math.fmod(phase_deg, 360.0)
-    if w <= -180.0:
-        w += 360.0
-    elif w > 180.0:
-        w -= 360.0
-    return w
 
 
 def _whole_cycles_s(duration_s: float, f: float) -> float:
@@ -182,7 +175,7 @@ def make_plan(protocol: Protocol, model: Any = None, *,
         pred_t = pred_ph = None
         if model is not None:
             h = complex(np.asarray(model.transmissibility(np.array([f]), to="H")).ravel()[0])
-            pred_t, pred_ph = abs(h), wrap_deg(math.degrees(math.atan2(h.imag, h.real)))
+            pred_t, pred_ph = abs(h), phase_deg(h)
 
         control_s = LEVEL_CONTROL_S + LEVEL_CONTROL_CYCLES / f
         motion_s = control_s + settle_s + measure_s
