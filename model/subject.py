@@ -187,26 +187,26 @@ def parse_subject(text: str, source: str | pathlib.Path = "<string>",
                                f"mass_kg and stiffness_kN_per_m; first missing: {missing})")
 
     damping = dict(DEFAULT_DAMPING_RATIO)
-    if "damping_ratio" in data:
-        table = _table(file, "damping_ratio", data["damping_ratio"])
-        for k, v in table.items():
-            if k not in SEGMENT_NAMES:
-                raise SubjectError(file, f"damping_ratio.{k}",
-                                   f"unknown segment (allowed: {' '.join(SEGMENT_NAMES)})")
-            damping[k] = _number(file, f"damping_ratio.{k}", v)
-
-    model3: dict[str, float] = {}
-    if "model3" in data:
-        table = _table(file, "model3", data["model3"])
-        for k, v in table.items():
-            if k not in MODEL3_KEYS:
-                raise SubjectError(file, f"model3.{k}",
-                                   f"unknown key (allowed: {', '.join(MODEL3_KEYS)})")
-            model3[k] = _number(file, f"model3.{k}", v)
+    damping.update(_number_table(file, data, "damping_ratio", SEGMENT_NAMES,
+                                 f"unknown segment (allowed: {' '.join(SEGMENT_NAMES)})"))
+    model3 = _number_table(file, data, "model3", MODEL3_KEYS,
+                           f"unknown key (allowed: {', '.join(MODEL3_KEYS)})")
 
     return Subject(id=sid.strip(), mass_kg=mass, anthropometry_cm=anth, damping_ratio=damping,
                    segment_overrides=overrides, source_text=text, source_path=source_path,
                    model3=model3)
+
+
+def _number_table(file: str, data: dict, name: str, allowed, unknown: str) -> dict[str, float]:
+    """The optional table ``[name]`` of positive numbers with keys from ``allowed``."""
+    if name not in data:
+        return {}
+    out: dict[str, float] = {}
+    for k, v in _table(file, name, data[name]).items():
+        if k not in allowed:
+            raise SubjectError(file, f"{name}.{k}", unknown)
+        out[k] = _number(file, f"{name}.{k}", v)
+    return out
 
 
 def load_subject(path: str | pathlib.Path) -> Subject:
