@@ -29,6 +29,7 @@ and a sink closed without a session leaves no file.
 from __future__ import annotations
 
 import os
+import re
 import warnings
 import time
 from pathlib import Path
@@ -40,6 +41,7 @@ import numpy as np
 from protocols.records import (STATUSES, Event, ExposureSummary, RawBlock, RecordingFault,
                                SessionEnded, SessionStarted, StepResult)
 from sinks import layout as L
+from sinks.h5superblock import declare_end
 from sinks.h5tree import write_attrs, write_columns, write_tree
 
 
@@ -87,7 +89,8 @@ class HDF5Sink:
 
     # -- the Sink interface -------------------------------------------------------------------
     def handle(self, record: Any) -> None:
-        """Record ``record``. A write that fails (``OSError``: a full disk, an I/O error) raises
+        """Record ``record``. A write that fails (a full disk, a file-size limit, an I/O error:
+        ``OSError``, or HDF5's ``RuntimeError`` naming the OS error) raises
         :class:`protocols.records.RecordingFault` once: the session must stop (data integrity).
         From then on nothing more is written (HDF5's state after a failed write is not to be
         trusted); the file keeps what was flushed before, every step whose ``handle`` returned."""
@@ -101,8 +104,11 @@ class HDF5Sink:
             self._handle(record)
         except RecordingExistsError:
             raise                         # a user's mistake, before anything was written
-        except OSError as exc:
-            self.write_error = f"{exc.strerror or exc}"
+        except (OSError, RuntimeError) as exc:
+            if isinstance(exc, RuntimeError) and not _is_write_failure(exc):
+                raise                     # a programming error keeps its traceback
+            self.write_error = _write_failure_text(exc)
+            self._detach_from_disk()
             raise RecordingFault(f"{self.path}: cannot write the recording ({self.write_error}); "
                                  f"it holds the {self._rows['steps']} steps completed before"
                                  ) from None
@@ -129,9 +135,14 @@ class HDF5Sink:
             return                        # no session: no file was created
         if self.write_error is not None:  # broken: close without writing more
             f, self._f = self._f, None
+            self._ds = {}
             try:
-                f.close()
+                f.close()                 # its writes go nowhere (_detach_from_disk)
             except Exception:  # noqa: BLE001 - the disk is full; what was flushed stays
+                pass
+            try:
+                declare_end(self.path)    # the file says where it really ends
+            except OSError:
                 pass
             return
         try:
@@ -205,6 +216,24 @@ class HDF5Sink:
         a.modify("end_reason", reason)
         a.modify("ended_utc", ended_utc)
         a.modify("status", status)        # last: status says the rest is set
+
+    def _detach_from_disk(self) -> None:
+        """After a failed write: point HDF5's file descriptor at /dev/null, so that nothing more
+        reaches the file and HDF5 can still close it. HDF5 cannot close a file whose flush
+        fails: its ids stay half-open and the interpreter's exit then crashed (segmentation
+        fault, measured with RLIMIT_FSIZE). What was written before stays as it is on disk;
+        :func:`sinks.h5superblock.declare_end` then makes the file say where it ends."""
+        try:
+            fd = self._f.id.get_vfd_handle()
+        except Exception:  # noqa: BLE001 - a driver without a descriptor: nothing to detach
+            return
+        if not isinstance(fd, int) or fd < 0:
+            return
+        null = os.open(os.devnull, os.O_RDWR)
+        try:
+            os.dup2(null, fd)
+        finally:
+            os.close(null)
 
     # -- writing --------------------------------------------------------------------------------
     def _append(self, table: str, row: tuple) -> None:
@@ -335,6 +364,25 @@ class HDF5Sink:
         plan.create_dataset("steps_json", data=L.to_json(list(s.plan)), dtype=L.VSTR)
         plan.attrs["n_steps"] = np.int64(len(s.plan))
         write_columns(plan, s.plan)
+
+
+#: how HDF5 reports an operating-system write failure through h5py: not an OSError but a
+#: RuntimeError such as "Unable to synchronously flush file (file write failed: ..., errno = 27,
+#: error message = 'File too large', ...)" (measured with RLIMIT_FSIZE: tests/test_disk_full.py)
+_HDF5_OS_ERROR = re.compile(r"errno = (\d+), error message = '([^']*)'")
+
+
+def _is_write_failure(exc: RuntimeError) -> bool:
+    text = str(exc)
+    return "write failed" in text or _HDF5_OS_ERROR.search(text) is not None
+
+
+def _write_failure_text(exc: BaseException) -> str:
+    """The operating system's words for a failed write ("No space left on device")."""
+    if isinstance(exc, OSError):
+        return f"{exc.strerror or exc}"
+    m = _HDF5_OS_ERROR.search(str(exc))
+    return m.group(2) if m else " ".join(str(exc).split())[:200]
 
 
 def _give_name(tmp: Path, path: Path, refuse: Any) -> None:
