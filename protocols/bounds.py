@@ -24,7 +24,10 @@ window's bound at its step's frequency and at the top of the abort band
 
 Past a bound the engine faults (SafetyFault, kind ``motion_bound`` or ``dose_bound``, the
 message names the bound): the emergency stop ramps down and the session ends aborted (exit 3).
-A protocol cannot ask to skip the step instead (no such field yet).
+A step's own window past its bound is an ``UnreachableStep``: where the protocol says
+``on_unreachable_step = "skip"`` the engine ramps the drive down in a window of its own (the
+ramp's time, :meth:`MotionBound.start_ramp_down`) and goes on with the next step; the session's
+motion and dose bounds still hold over everything.
 
 The loop itself: when the rig's 'now' is more than ``lag_limit_s`` (the controller watchdog's
 time) ahead of the samples checked, the safety conditions look at data too old to protect
@@ -39,7 +42,7 @@ from typing import Any, Sequence
 
 from protocols.exposure import ExposureMeter, predict_sine_exposure
 from protocols.plan import Step
-from protocols.safety import SafetyFault
+from protocols.safety import SafetyFault, UnreachableStep
 
 STEP_MARGIN_FRACTION = 0.5
 STEP_MARGIN_S = 5.0
@@ -98,6 +101,7 @@ class MotionBound:
         self.window_samples = 0
         self.window_name = "the loop check"
         self.window_allowance_s = self.windows[0]
+        self.window_is_step = False       # a step's own window (past its bound: UnreachableStep)
         self._last_front: int | None = None
 
     @property
@@ -109,6 +113,15 @@ class MotionBound:
         self.window_name = name
         self.window_allowance_s = self.windows[min(k, len(self.windows) - 1)]
         self.window_samples = 0
+        self.window_is_step = 1 <= k < len(self.windows) - 1
+
+    def start_ramp_down(self, name: str, allowance_s: float) -> None:
+        """A window of its own for the ramp-down after a skipped step (``allowance_s``: the
+        ramp's time, s); the session's bounds go on counting."""
+        self.window_name = name
+        self.window_allowance_s = float(allowance_s)
+        self.window_samples = 0
+        self.window_is_step = False
 
     def observe(self, front: int, checked: int, output_on: bool) -> None:
         """The rig's 'now' is sample ``front`` (count received), the loop has checked
@@ -127,10 +140,11 @@ class MotionBound:
                               "old to protect the subject", "loop_lag")
         w = self.window_samples / self.fs
         if w > window_bound_s(self.window_allowance_s):
-            raise SafetyFault(f"motion bound: {self.window_name} moved {w:.1f} s of rig time; the "
-                              f"plan allows {self.window_allowance_s:.1f} s (bound "
-                              f"{window_bound_s(self.window_allowance_s):.1f} s with the margin)",
-                              "motion_bound")
+            fault = UnreachableStep if self.window_is_step else SafetyFault
+            raise fault(f"motion bound: {self.window_name} moved {w:.1f} s of rig time; the "
+                        f"plan allows {self.window_allowance_s:.1f} s (bound "
+                        f"{window_bound_s(self.window_allowance_s):.1f} s with the margin)",
+                        "motion_bound")
         if self.motion_s > self.session_bound_s:
             raise SafetyFault(f"motion bound: the session moved {self.motion_s:.1f} s of rig time; "
                               f"the plan allows {self.session_allowance_s:.1f} s (bound "

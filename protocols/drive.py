@@ -74,6 +74,8 @@ class Drive:
         self.phase = Phase.IDLE
         self.freq = 0.0                   # frequency last commanded, Hz
         self.drive = 0.0                  # drive target last commanded, V peak
+        self.high_v_peak = 0.0            # the most the drive may be at: during a ramp (or one
+                                          # that a fault interrupted) the larger of its two ends
         self.target = 0.0                 # feet target of the current step, m/s² peak (0: none)
         self.output_is_on = False
         self.slew = self.ramp_rate        # slew last sent to the controller, V/s
@@ -199,11 +201,13 @@ class Drive:
         (at most the slew's time plus ``ramp_timeout_s``), then catch up."""
         v = float(v)
         slew = self._slew_for(v)
-        ramp_s = abs(v - self.drive) / slew
+        ramp_s = max(abs(v - self.drive), abs(v - self.high_v_peak)) / slew
         self.set_phase(phase)
         self.ex.set_amplitude(v)
+        self.high_v_peak = max(self.high_v_peak, v)     # until the ramp has ended
         self.drive = v
         self.wait_until(lambda st: not st.ramping, phase, ramp_s + self.opt.ramp_timeout_s)
+        self.high_v_peak = v
         self.catch_up()
 
     def _slew_for(self, v: float) -> float:
@@ -214,7 +218,8 @@ class Drive:
         step at 2 Hz in 0.8 s overshot the level by 35 %. Sent only when it changes."""
         slew = self.ramp_rate
         if self.freq > 0:
-            slew = min(slew, max(v, self.drive) * self.freq / self.opt.ramp_cycles)
+            slew = min(slew, max(v, self.drive, self.high_v_peak) * self.freq
+                       / self.opt.ramp_cycles)
         slew = max(slew, 0.01)
         if abs(slew - self.slew) > 1e-6 * slew:
             self.ex.set_slew(slew)
@@ -226,7 +231,7 @@ class Drive:
         self.ex.set_frequency(frequency_hz)
         self.freq = frequency_hz
         self.ex.set_amplitude(0.0)
-        self.drive = 0.0
+        self.drive = self.high_v_peak = 0.0
         self.ex.output(True)
         self.output_is_on = True
         self.emitter.event("drive", f"output on at {frequency_hz:g} Hz", frequency_hz=frequency_hz)

@@ -38,8 +38,8 @@ from protocols.level import LevelLoop
 from protocols.options import EngineOptions
 from protocols.plan import Step
 from protocols.rests import Operator, PauseRequest, Rests
-from protocols.safety import (DailyDose, OperatorAbort, SafetyFault, check_ceilings,
-                              motion_conditions)
+from protocols.safety import (DailyDose, OperatorAbort, SafetyFault, UnreachableStep,
+                              check_ceilings, motion_conditions)
 from protocols.spec import CEILINGS, Protocol
 from protocols.stepper import Estimator, StepRunner, loop_check_allowance_s
 
@@ -94,6 +94,7 @@ class SweepEngine:
                                        quiet_m_s2=0.05 * self.plan[self.first].level_m_s2_peak)
         self.status, self.reason, self.interrupted = "running", "", False
         self.fault_kind = ""
+        self.skipped: list[int] = []              # plan indices of the steps skipped
         self.startup_warnings: list[str] = []     # emitted as Events right after SessionStarted
 
     # ------------------------------------------------------------------ public API
@@ -138,13 +139,22 @@ class SweepEngine:
             self.steps.loop_check()
             for k, step in enumerate(self.plan[self.first:], start=1):
                 self.bound.start_window(k, f"step {step.index + 1} ({step.frequency_hz:g} Hz)")
-                if step.rest_before_s > 0 and step.index != self.first:
-                    self.rests.rest(step.rest_before_s)
-                self.rests.paused()
-                self.steps.run_step(step)
+                try:
+                    if step.rest_before_s > 0 and step.index != self.first:
+                        self.rests.rest(step.rest_before_s)
+                    self.rests.paused()
+                    self.steps.run_step(step)
+                except UnreachableStep as exc:
+                    if self.protocol.on_unreachable_step != "skip":
+                        raise
+                    self._skip(step, exc)
             self.bound.start_window(len(self.plan) - self.first + 1, "the final ramp-out")
             self.drive.ramp_out()
             self.status, self.reason = "completed", f"{len(self.results)} steps completed"
+            if self.skipped:
+                self.reason += (f", {len(self.skipped)} skipped (steps "
+                                f"{', '.join(str(i + 1) for i in self.skipped)}: "
+                                "unreachable, see the skip events)")
         except KeyboardInterrupt:
             self.status, self.reason, self.interrupted = "aborted", "interrupted (Ctrl-C)", True
             self.fault_kind = "interrupt"
@@ -164,6 +174,25 @@ class SweepEngine:
         if bug is not None:
             raise bug
         return ended
+
+    def _skip(self, step: Step, exc: UnreachableStep) -> None:
+        """The protocol says skip: record the step as skipped (an Event ``skip`` with the
+        reason), ramp the drive down and off (verified; at the slew and over at least
+        ``ramp_cycles`` cycles, in a motion window of its own), and go on with the next step,
+        which ramps in from 0 like the step after a rest."""
+        self.skipped.append(step.index)
+        self.emitter.event("skip", f"step {step.index + 1} ({step.frequency_hz:g} Hz) cannot "
+                           f"reach its level: skipped ({exc.cause})", index=step.index,
+                           frequency_hz=step.frequency_hz, fault=exc.kind, reason=exc.cause)
+        d = self.drive
+        v = max(d.drive, d.high_v_peak)          # a ramp the fault interrupted: its top
+        ramp_s = (v / max(min(d.ramp_rate, v * d.freq / self.opt.ramp_cycles), 0.01)
+                  if d.output_is_on and d.freq > 0 else 0.0)
+        self.bound.start_ramp_down(f"the ramp-down after skipping step {step.index + 1}",
+                                   ramp_s + self.opt.ramp_timeout_s)
+        d.ramp_out()
+        d.target = 0.0
+        self.steps.skipped()
 
     # ------------------------------------------------------------------ before and after
     def _prepare(self) -> None:

@@ -24,7 +24,7 @@ from protocols.drive import Drive
 from protocols.estimate import fit_amplitude
 from protocols.interfaces import Phase
 from protocols.options import EngineOptions
-from protocols.safety import SafetyFault
+from protocols.safety import SafetyFault, UnreachableStep
 
 
 @dataclass
@@ -185,7 +185,7 @@ class LevelLoop:
         a = self.fit()
         while not ctl.within(a):
             if updates >= max_updates:
-                raise SafetyFault(f"level did not converge at {d.freq:g} Hz after {updates} "
+                raise UnreachableStep(f"level did not converge at {d.freq:g} Hz after {updates} "
                                   f"updates (feet {a:.3g} m/s² peak, target "
                                   f"{ctl.target_m_s2_peak:.3g})", "level_loop")
             self.update(ctl, a, first_max_ratio if updates == 0 else None)
@@ -202,7 +202,7 @@ class LevelLoop:
         trusted = a > max(0.01 * ctl.target_m_s2_peak, 5.0 * self.noise_m_s2_peak)
         v = ctl.update(d.drive, a, max_ratio if trusted else None)
         if v > ctl.max_drive_v_peak * (1 + 1e-9):
-            raise SafetyFault(f"drive saturation: {v:.2f} V peak would be needed at "
+            raise UnreachableStep(f"drive saturation: {v:.2f} V peak would be needed at "
                               f"{d.freq:g} Hz (max drive {ctl.max_drive_v_peak:g} V)",
                               "drive_max")
         self.check_predicted(v)

@@ -35,6 +35,14 @@ class SafetyFault(Exception):
         self.cause, self.kind = cause, kind
 
 
+class UnreachableStep(SafetyFault):
+    """A step that cannot reach its level: more drive than the ceiling (``drive_max``), a level
+    loop that does not converge (``level_loop``), or the step's own motion bound passed
+    (``motion_bound``). Raised where it is found (the drive unchanged or still as it was); the
+    engine stops the sweep with it (a fault) or, where the protocol says
+    ``on_unreachable_step = "skip"``, ramps the drive down and goes on with the next step."""
+
+
 class OperatorAbort(Exception):
     """The operator stopped the sweep (not a rig fault)."""
 

@@ -124,6 +124,9 @@ class Protocol:
     ramp_rate_v_per_s: float = spec(gt=0, floor=CEILINGS["ramp_rate_min_v_per_s"],
                                     ceiling=CEILINGS["ramp_rate_v_per_s"], unit=" V/s")  # V/s
     max_drive_v_peak: float = spec(gt=0, ceiling=CEILINGS["max_drive_v_peak"], unit=" V peak")
+    # a step that cannot reach its level (drive ceiling, level loop, its motion bound):
+    # "stop" the sweep (a fault, the default) or "skip" it (ramp down, record why, go on)
+    on_unreachable_step: str = spec("stop")
     rest: Rest | None
     limits: ProtocolLimits
     exposure: ExposureLimits
@@ -144,7 +147,10 @@ def parse_protocol(text: str, source: str | pathlib.Path = "<string>",
 
 
 _TOP_KEYS = ("name", "description", "level", "frequencies", "level_tolerance", "settle",
-             "measure", "ramp_rate_v_per_s", "max_drive_v_peak", "rest", "limits", "exposure")
+             "measure", "ramp_rate_v_per_s", "max_drive_v_peak", "on_unreachable_step", "rest",
+             "limits", "exposure")
+#: What ``on_unreachable_step`` may say (see ``docs/protocols.md``).
+UNREACHABLE_STEP_ACTIONS = ("stop", "skip")
 _BAND = Spec(gt=0, floor=CEILINGS["frequency_min_hz"], ceiling=CEILINGS["frequency_max_hz"],
              unit=" Hz (frequencies must be within 1-80 Hz)")
 
@@ -268,11 +274,15 @@ def _parse_tables(top: Table) -> dict[str, Any]:
         a, b = getattr(exposure, act), getattr(exposure, lim)
         if a > b:
             raise et.err(act, f"{a:g} must be <= {lim} {b:g}")
+    on_unreachable = top.field(Protocol, "on_unreachable_step")
+    if on_unreachable not in UNREACHABLE_STEP_ACTIONS:
+        raise top.err("on_unreachable_step", "must be \"stop\" or \"skip\", got "
+                      f"{on_unreachable!r}")
     return dict(name=name, description=top.field(Protocol, "description"), level=level,
                 frequencies_hz=freqs, level_tolerance=tol, settle=settle, measure=measure,
                 ramp_rate_v_per_s=top.field(Protocol, "ramp_rate_v_per_s"),
                 max_drive_v_peak=top.field(Protocol, "max_drive_v_peak"),
-                rest=rest, limits=limits, exposure=exposure)
+                on_unreachable_step=on_unreachable, rest=rest, limits=limits, exposure=exposure)
 
 
 def _settle(st: Table, f_min: float) -> Settle:

@@ -41,7 +41,8 @@ from protocols.level import LevelController, LevelLoop
 from protocols.options import EngineOptions
 from protocols.plan import Step
 from protocols.platform_gain import PlatformGain
-from protocols.safety import LoopCheckResult, SafetyFault, evaluate_loop_check, loop_check_frequency
+from protocols.safety import (LoopCheckResult, SafetyFault, UnreachableStep, evaluate_loop_check,
+                              loop_check_frequency)
 
 #: ``estimate(feet, head, fs, f, first_sample=...) -> StepEstimate`` (``estimate.estimate_step``)
 Estimator = Callable[..., StepEstimate]
@@ -124,7 +125,7 @@ class StepRunner:
         need = target * g
         trusted = u <= tol
         if trusted and need > self.max_drive_v_peak * (1 + 1e-9):
-            raise SafetyFault(f"drive saturation: {need:.2f} V peak would be needed at {f:g} Hz "
+            raise UnreachableStep(f"drive saturation: {need:.2f} V peak would be needed at {f:g} Hz "
                               f"(max drive {self.max_drive_v_peak:g} V)", "drive_max")
         # trusted: glide to the prediction (worst overshoot u <= tolerance); else from below
         v = min(need if trusted else need * (1.0 - u), self.max_drive_v_peak)
@@ -150,7 +151,7 @@ class StepRunner:
             if not gross and land.within(a):
                 break
             if updates >= opt.max_level_updates:
-                raise SafetyFault(f"level did not converge at {f:g} Hz after {updates} updates "
+                raise UnreachableStep(f"level did not converge at {f:g} Hz after {updates} updates "
                                   f"(feet {a:.3g} m/s² peak, target {target:.3g})", "level_loop")
             self.emitter.event("level", f"level {land.error(a):+.1%} off the target "
                                f"{'early in' if gross else 'at the end of'} the settle: updating")
@@ -164,6 +165,11 @@ class StepRunner:
         control_s = max(0.0, self.exposure.motion_s - self._motion_mark - step.settle_s - measure_s)
         self._motion_mark = self.exposure.motion_s
         return self._step_result(step, est, updates, step.settle_s, measure_s, first, n, control_s)
+
+    def skipped(self) -> None:
+        """A step was skipped (the engine ramped the drive down): the next step's level
+        control counts from here."""
+        self._motion_mark = self.exposure.motion_s
 
     def _head_margin(self, f: float) -> float:
         """How much more the head moved than predicted at the nearest measured step (measured /
