@@ -80,6 +80,7 @@ def run_sweep(opt: SweepOptions, out: TextIO | None = None, err: TextIO | None =
 
 
 def _session(opt: SweepOptions, out: TextIO, err: TextIO, signals: SweepSignals) -> int:
+    signals.check()                                 # a stop held during the imports
     check_options(opt)
     view_req = sweep_request(opt.no_view, opt.view, opt.web, opt.rrd)
     view_req.check()

@@ -8,6 +8,8 @@ and no recording exists yet): SIGINT and SIGTERM are noted and the start-up stop
 checkpoint (:meth:`SweepSignals.check`, and at the latest when the engine is attached) with
 :class:`StartupStopped`: one line, exit 130 (Ctrl-C) or 3 (SIGTERM), nothing moved, no file.
 SIGUSR1 during start-up requests a pause at the first step boundary (a second one cancels it).
+Signals that came even earlier, during the program's imports, were held since its first line
+(:mod:`lab.early_signals`) and are taken over by :meth:`SweepSignals.install` in the same way.
 
 Once a stop is under way (start-up stopped, or the engine has ended) a further SIGINT/SIGTERM
 prints one line and is otherwise ignored, so that closing the rig (python-can's bus shutdown,
@@ -19,6 +21,7 @@ import signal
 import sys
 from typing import Any, TextIO
 
+from lab import early_signals
 from lab.options import EXIT_ABORTED, EXIT_INTERRUPTED
 
 _SIGNALS = (signal.SIGUSR1, signal.SIGINT, signal.SIGTERM)
@@ -46,10 +49,18 @@ class SweepSignals:
         self._told_closing = False
 
     def install(self) -> "SweepSignals":
+        """Install the handlers; signals held since the program's first line
+        (:mod:`lab.early_signals`) are taken over, in their order, as if they came now."""
         try:
             self._old = {s: signal.signal(s, self._on_signal) for s in _SIGNALS}
         except ValueError:                       # not in the main thread
             self._old = None
+            return self
+        held, before = early_signals.take()
+        if before is not None:                   # restore() gives back what was there first
+            self._old = {s: before.get(s, h) for s, h in self._old.items()}
+        for signum in held:
+            self._on_signal(signum, None)
         return self
 
     def restore(self) -> None:

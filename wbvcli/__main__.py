@@ -1,5 +1,5 @@
 import sys
 
-from wbvcli.main import main
+from wbvcli.entry import main   # first: holds the signals before the heavy imports
 
 sys.exit(main())

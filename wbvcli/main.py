@@ -3,7 +3,9 @@
 Each command module defines ``add_parser(subparsers)`` (returning its parser, whose default
 ``func`` takes the parsed args and returns an exit status). User-input errors
 (any exception class with ``user_error = True``, see :mod:`wbvcli.errors`) become one line on
-stderr and exit status 2; no traceback for a user's mistake.
+stderr and exit status 2; no traceback for a user's mistake. Signals held since the program's
+first line (:mod:`lab.early_signals`) are released before the command runs, unless the command
+takes them over (``set_defaults(takes_signals=True)``: ``wbv sweep``).
 """
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ import importlib
 import os
 import sys
 
+from lab import early_signals
 from lab.version import VERSION
 from tomlfields import printable
 from wbvcli.errors import is_user_error
@@ -91,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     if extra:       # the subcommand's own usage, not the top-level one
         _chosen_parser(parser, args).error(f"unrecognized arguments: {' '.join(extra)}")
     try:
+        if not getattr(args, "takes_signals", False):
+            early_signals.release()   # held since the program's first line (wbvcli.entry)
         status = args.func(args)
     except BrokenPipeError:
         # the reader of our stdout went away (`wbv model response ... | head`): not an error of

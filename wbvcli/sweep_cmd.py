@@ -75,7 +75,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--quiet", "-q", action="store_true",
                    help="no progress lines: only warnings, faults and the last line (the recording)")
     add_lab_arguments(p)
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, takes_signals=True)   # held ones: lab.signals takes them over
     return p
 
 
