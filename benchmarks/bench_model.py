@@ -1,17 +1,27 @@
-"""The model's frequency response (all 13 free masses): naive, direct and fast, side by side.
+"""The model's frequency response (all 13 free masses): naive and fast side by side, in one run.
 
-1. one subject (us-50th-male, Model 3), 2000 frequencies 0.5-80 Hz and the standard protocol's
-   37: a naive loop (one 13 x 13 solve per frequency), the batched direct solve (one numpy call
-   for all frequencies) and the fast impedance method (BodyModel.frf_all, model/impedance.py);
-   the largest relative difference of the fast result to the direct one;
-2. a batch of 1000 perturbed subjects (every measurement and the mass scaled by ±5 %,
-   uniformly at random), 200 frequencies: batched direct solve vs batched impedance method.
+naive  one 13 x 13 solve per frequency in a Python loop: the dynamic stiffness
+       K + jωC − ω²M and the right-hand side (K + jωC) 1 built at each frequency from the
+       model's matrices, then ``np.linalg.solve`` (per subject, for a batch);
+direct the same solve batched over the frequencies in one numpy call (for reference);
+fast   the impedance method (model/impedance.py): ``BodyModel.frf_all`` on a built model (its
+       frequency-independent coefficients kept from the first call), and the same including
+       that first computation; for a batch, one ``impedance.transmissibility`` call for all
+       subjects from their masses, springs and dashpots (nothing kept).
+
+Cases: one subject (us-50th-male, Model 3) at the standard protocol's 37 frequencies and at a
+dense grid (2000 frequencies, 0.5-80 Hz); a batch of 200 perturbed subjects (every
+measurement and the mass scaled by ±5 %, uniformly at random; 200 is the prediction band's
+default) at the 37 frequencies and at 400 frequencies. Each time is the best of interleaved
+repeats (naive and fast alternate, so load on a shared machine hits both alike). The largest
+relative difference of the fast result to the direct solve is printed beside (target 1e-9).
 
 Run: python benchmarks/bench_model.py
 """
 from __future__ import annotations
 
 import dataclasses
+import os
 import pathlib
 import sys
 import time
@@ -24,20 +34,12 @@ from model import SubjectError, build_model, impedance, load_subject  # noqa: E4
 from model.body import relative_response_direct  # noqa: E402
 from protocols.spec import load_protocol  # noqa: E402
 
-
-def best_of(fn, repeat=5):
-    best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+TARGET = 20.0
 
 
-def naive(m, freqs):
-    """One 13 x 13 solve per frequency, in a Python loop."""
-    M, K, C = m.mass_kg, m.stiffness_N_per_m, m.damping_N_s_per_m
-    out = np.empty((freqs.size, 13), complex)
+def naive(M, K, C, freqs):
+    """One 13 x 13 solve per frequency, in a Python loop (M, K, C: one subject's matrices)."""
+    out = np.empty((freqs.size, M.shape[0]), complex)
     for i, f in enumerate(freqs):
         w = 2 * np.pi * f
         kc = K + 1j * w * C
@@ -45,33 +47,48 @@ def naive(m, freqs):
     return out
 
 
-def one_subject(m, freqs, label):
-    t_naive = best_of(lambda: naive(m, freqs), repeat=3)
-    t_direct = best_of(lambda: m.frf_all(freqs, method="direct"))
-    t_fast = best_of(lambda: m.frf_all(freqs), repeat=20)
-    d = m.frf_all(freqs, method="direct")
-    rel = np.max(np.abs(m.frf_all(freqs) - d) / np.abs(d))
-    print(f"{label}: {freqs.size} frequencies x 13 masses")
-    print(f"  naive loop    {t_naive * 1e3:9.3f} ms  {freqs.size / t_naive:12,.0f} points/s")
-    print(f"  direct solve  {t_direct * 1e3:9.3f} ms  {freqs.size / t_direct:12,.0f} points/s  "
-          f"({t_naive / t_direct:.1f}x naive)")
-    print(f"  fast          {t_fast * 1e3:9.3f} ms  {freqs.size / t_fast:12,.0f} points/s  "
-          f"({t_naive / t_fast:.1f}x naive, {t_direct / t_fast:.1f}x direct); max relative "
-          f"difference to the direct solve {rel:.1e}")
+def interleaved(fns, repeat):
+    """Best time (s) of each function, the functions called in turn ``repeat`` times."""
+    best = [np.inf] * len(fns)
+    for _ in range(repeat):
+        for i, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            fn()
+            best[i] = min(best[i], time.perf_counter() - t0)
+    return best
 
 
-def main() -> int:
-    subject = load_subject("us-50th-male")
+def max_rel(a, d):
+    return float(np.max(np.abs(a - d) / np.abs(d)))
+
+
+def one_subject(subject, freqs, label, repeat):
     m = build_model(subject, variant=3)
-    one_subject(m, np.linspace(0.5, 80.0, 2000), "one subject, grid 0.5-80 Hz")
-    one_subject(m, np.asarray(load_protocol("standard").frequencies_hz),
-                "one subject, standard protocol")
+    M, K, C = m.mass_kg, m.stiffness_N_per_m, m.damping_N_s_per_m
 
-    rng = np.random.default_rng(0)
-    n = 1000
-    t0 = time.perf_counter()
-    models = []
-    rejected = 0
+    def fresh():          # the kept coefficients dropped: computed again in the call
+        m.__dict__.pop("frf_coefficients", None)
+        m.frf_all(freqs)
+
+    m.frf_all(freqs)
+    t_naive, t_direct, t_fast, t_first = interleaved(
+        [lambda: naive(M, K, C, freqs), lambda: m.frf_all(freqs, method="direct"),
+         lambda: m.frf_all(freqs), fresh], repeat)
+    d = m.frf_all(freqs, method="direct")
+    rel = max(max_rel(m.frf_all(freqs), d), max_rel(naive(M, K, C, freqs), d))
+    n = freqs.size
+    print(f"{label}: one subject, {n} frequencies x 13 masses")
+    print(f"  naive loop     {t_naive * 1e3:9.3f} ms")
+    print(f"  direct solve   {t_direct * 1e3:9.3f} ms  ({t_naive / t_direct:6.1f}x naive)")
+    print(f"  fast, kept     {t_fast * 1e3:9.3f} ms  ({t_naive / t_fast:6.1f}x naive)")
+    print(f"  fast, 1st call {t_first * 1e3:9.3f} ms  ({t_naive / t_first:6.1f}x naive, "
+          f"coefficients computed in the call)")
+    print(f"  max relative difference to the direct solve {rel:.1e}")
+    return t_naive / t_fast, rel
+
+
+def perturbed(subject, n, rng):
+    models, rejected = [], 0
     while len(models) < n:
         scale = rng.uniform(0.95, 1.05, size=len(subject.anthropometry_cm) + 1)
         anth = {k: v * s for (k, v), s in zip(subject.anthropometry_cm.items(), scale)}
@@ -81,36 +98,54 @@ def main() -> int:
                                       variant=3))
         except SubjectError:      # e.g. a negative neck length L1 - L2 - L6 (1.24 cm nominal)
             rejected += 1
-    t_build = time.perf_counter() - t0
-    M = np.stack([x.mass_kg for x in models])
-    K = np.stack([x.stiffness_N_per_m for x in models])
-    C = np.stack([x.damping_N_s_per_m for x in models])
+    return models, rejected
+
+
+def batch(models, freqs, label, repeat):
+    mats = [(x.mass_kg, x.stiffness_N_per_m, x.damping_N_s_per_m) for x in models]
     masses = np.stack([np.diag(x.mass_kg) for x in models])
     springs = np.array([[k.stiffness_N_per_m for k in x.springs] for x in models])
     dashpots = np.array([[k.damping_N_s_per_m for k in x.springs] for x in models])
-    fb = np.linspace(0.5, 80.0, 200)
 
-    def direct_batch():
-        w = 2 * np.pi * fb
-        kc = K[:, None] + 1j * w[None, :, None, None] * C[:, None]
-        Z = kc - (w * w)[None, :, None, None] * M[:, None]
-        return np.linalg.solve(Z, kc.sum(axis=3)[..., None])[..., 0]
+    def naive_all():
+        return [naive(M, K, C, freqs) for M, K, C in mats]
 
-    t_direct = best_of(direct_batch, repeat=3)
-    t_fast = best_of(lambda: impedance.transmissibility(masses, springs, dashpots, fb), repeat=3)
-    d = direct_batch()
-    fast = impedance.transmissibility(masses, springs, dashpots, fb)
-    assert np.allclose(d[1], relative_response_direct(M[1], K[1], C[1], fb))
-    rel = np.max(np.linalg.norm(fast - d, axis=2) / np.linalg.norm(d, axis=2))
-    pts = n * fb.size
-    print(f"1000 subjects x {fb.size} frequencies x 13 masses (model building: {t_build:.2f} s, "
-          f"{n / t_build:,.0f} models/s)")
-    print(f"  direct solve  {t_direct:9.3f} s   {pts / t_direct:12,.0f} points/s")
-    print(f"  fast          {t_fast:9.3f} s   {pts / t_fast:12,.0f} points/s  "
-          f"({t_direct / t_fast:.1f}x direct); max normwise relative difference {rel:.1e}")
-    f1 = np.array([x.natural_frequencies_hz()[0] for x in models])
-    print(f"  ({rejected} perturbed draws refused as geometrically impossible)")
-    print(f"  first natural frequency over the batch: {f1.min():.2f}..{f1.max():.2f} Hz")
+    def fast():
+        return impedance.transmissibility(masses, springs, dashpots, freqs)
+
+    t_naive, t_fast = interleaved([naive_all, fast], repeat)
+    T = fast()
+    rel = max(max_rel(T[i], relative_response_direct(*mats[i], freqs))
+              for i in range(0, len(models), max(1, len(models) // 20)))
+    n = len(models) * freqs.size
+    print(f"{label}: {len(models)} subjects x {freqs.size} frequencies x 13 masses")
+    print(f"  naive loop     {t_naive * 1e3:9.1f} ms  {n / t_naive:12,.0f} points/s")
+    print(f"  fast, batch    {t_fast * 1e3:9.1f} ms  {n / t_fast:12,.0f} points/s  "
+          f"({t_naive / t_fast:6.1f}x naive)")
+    print(f"  max relative difference to the direct solve {rel:.1e} (every 10th subject)")
+    return t_naive / t_fast, rel
+
+
+def main() -> int:
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())} "
+          f"({os.cpu_count()} cores)")
+    subject = load_subject("us-50th-male")
+    protocol = np.asarray(load_protocol("standard").frequencies_hz)
+    dense = np.linspace(0.5, 80.0, 2000)
+    ratios = {}
+    ratios["single, 37"] = one_subject(subject, protocol, "standard protocol", 200)
+    ratios["single, 2000"] = one_subject(subject, dense, "dense grid", 10)
+    models, rejected = perturbed(subject, 200, np.random.default_rng(0))
+    print(f"({rejected} perturbed draws refused as geometrically impossible)")
+    ratios["batch 200, 37"] = batch(models, protocol, "standard protocol", 3)
+    ratios["batch 200, 400"] = batch(models, np.linspace(0.5, 80.0, 400), "dense grid", 1)
+    worst = min(r for r, _ in ratios.values())
+    err = max(e for _, e in ratios.values())
+    print("fast vs naive: " + ", ".join(f"{k} {r:.0f}x" for k, (r, _) in ratios.items())
+          + f"; lowest {worst:.1f}x (target >= {TARGET:.0f}x): "
+          + ("MET" if worst >= TARGET else "NOT MET")
+          + f"; max relative difference to the direct solve {err:.1e} (target 1e-9): "
+          + ("MET" if err <= 1e-9 else "NOT MET"))
     return 0
 
 

@@ -4,13 +4,15 @@ Coordinates for the dynamics are displacements of the 13 free masses *relative t
 ``z = x − x_b``: ``M z̈ + C ż + K z = −M 1 a_b`` (a rigid-body motion stretches no spring).
 Transmissibility of the free masses ``T(ω) = (K + jωC − ω²M)⁻¹ (K + jωC) 1``; the feet move
 with the platform (T = 1). The frequency response is evaluated by the impedance method on the
-model's tree (:mod:`model.impedance`, about 20x to 70x faster than a solve per frequency);
+model's tree (:mod:`model.impedance`; what it needs of the model is computed once and kept,
+:attr:`BodyModel.frf_coefficients`: 20x to 100x faster than a solve per frequency);
 ``method="direct"`` solves the 13 x 13 system per frequency instead (the reference).
 Built by :func:`model.build_model` (module :mod:`model.build`).
 """
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Sequence
 
 import numpy as np
@@ -115,10 +117,16 @@ class BodyModel:
         if method == "direct":
             return relative_response_direct(self.mass_kg, self.stiffness_N_per_m,
                                             self.damping_N_s_per_m, f)
-        T = impedance.transmissibility(
-            np.diag(self.mass_kg), [k.stiffness_N_per_m for k in self.springs],
-            [k.damping_N_s_per_m for k in self.springs], f)
+        T = impedance.response(self.frf_coefficients, f)
         return T.reshape(f.shape + (len(self.free_names),))
+
+    @functools.cached_property
+    def frf_coefficients(self) -> np.ndarray:
+        """What the impedance method needs of this model, kept: :func:`impedance.coefficients`
+        of its masses, springs and dashpots (read-only)."""
+        return read_only(impedance.coefficients(
+            np.diag(self.mass_kg), [k.stiffness_N_per_m for k in self.springs],
+            [k.damping_N_s_per_m for k in self.springs]), complex)
 
     def transmissibility(self, freq_hz, to: str = "H", method: str = "impedance") -> np.ndarray:
         """Complex absolute acceleration of segment ``to`` over platform acceleration."""

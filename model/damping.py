@@ -20,6 +20,7 @@ neck and head; where a single value v must serve as a range (a fit that frees th
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -126,31 +127,69 @@ class DampingModel:
     @property
     def damping_ratio(self) -> np.ndarray:
         """The subject's own ratios (15,), SEGMENT_NAMES order."""
+        return self._own_ratio.copy()
+
+    @functools.cached_property
+    def _own_ratio(self) -> np.ndarray:
         return np.array([s.damping_ratio for s in self.model.segments])
 
     def zeta_from_groups(self, groups, values) -> np.ndarray:
         """(..., 15) ratios: the subject's, with ``groups`` set to ``values`` (..., len)."""
         v = np.asarray(values, dtype=float)
-        z = np.broadcast_to(self.damping_ratio, v.shape[:-1] + (len(SEGMENT_NAMES),)).copy()
-        for k, g in enumerate(groups):
-            for seg in GROUPS[g]:
-                z[..., _SEG_INDEX[seg]] = v[..., k]
+        columns, picks = _group_columns(tuple(groups))
+        z = np.empty(v.shape[:-1] + (len(SEGMENT_NAMES),))
+        z[...] = self._own_ratio
+        z[..., columns] = v[..., picks]
         return z
 
     def elements(self, zeta, modulus_factor=1.0) -> tuple[np.ndarray, np.ndarray]:
         """Spring (N/m) and dashpot (N·s/m) values (..., 14) for ratios ``zeta`` (..., 15)."""
         z = np.asarray(zeta, dtype=float)
+        if _is_one(modulus_factor):
+            k, root = self._at_own_modulus
+            return np.broadcast_to(k, z.shape[:-1] + k.shape[-1:]), spring_values(z * root)
         e = np.asarray(modulus_factor, dtype=float)[..., None]
         S = self.stiffness_at_E_N_per_m * e + self.stiffness_fixed_N_per_m
         B = 2.0 * z * np.sqrt(S * self.segment_mass_kg)
         return spring_values(np.broadcast_to(S, B.shape)), spring_values(B)
 
+    @functools.cached_property
+    def _at_own_modulus(self) -> tuple[np.ndarray, np.ndarray]:
+        """At E = E₀: the springs (..., 14) and 2 √(S_i M_i) per segment (..., 15), so that
+        B_i = ζ_i 2 √(S_i M_i) (eq. 2.5)."""
+        S = self.stiffness_at_E_N_per_m + self.stiffness_fixed_N_per_m
+        return spring_values(S), 2.0 * np.sqrt(S * self.segment_mass_kg)
+
+    @functools.cached_property
+    def _fixed_coefficients(self) -> np.ndarray:
+        """The masses' and springs' part of the impedance method's coefficients at E = E₀."""
+        return impedance.fixed_coefficients(self.segment_mass_kg[..., _FREE_SEGMENTS],
+                                            self._at_own_modulus[0])
+
     def frf_all(self, zeta, freq_hz, modulus_factor=1.0) -> np.ndarray:
         """Transmissibility of the 13 free masses, (..., F, 13), for a batch of ratios."""
         k, c = self.elements(zeta, modulus_factor)
-        m_free = self.segment_mass_kg[..., _FREE_SEGMENTS]
-        return impedance.transmissibility(m_free, k, c, freq_hz)
+        if _is_one(modulus_factor):        # masses and springs fixed: only the dashpots change
+            coef = impedance.coefficients_of_dashpots(self._fixed_coefficients, c)
+        else:
+            coef = impedance.coefficients(self.segment_mass_kg[..., _FREE_SEGMENTS], k, c)
+        return impedance.response(coef, freq_hz)
 
     def head(self, zeta, freq_hz, modulus_factor=1.0) -> np.ndarray:
         """Head transmissibility (..., F) for a batch of ratios (..., 15)."""
-        return self.frf_all(zeta, freq_hz, modulus_factor)[..., FREE_NAMES.index("H")]
+        return self.frf_all(zeta, freq_hz, modulus_factor)[..., _HEAD]
+
+
+_HEAD = FREE_NAMES.index("H")
+
+
+def _is_one(modulus_factor) -> bool:
+    return isinstance(modulus_factor, (int, float)) and modulus_factor == 1.0
+
+
+@functools.lru_cache(maxsize=64)
+def _group_columns(groups: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """For :meth:`DampingModel.zeta_from_groups`: the segment columns of ``groups`` and, for
+    each, the index of its group."""
+    pairs = [(_SEG_INDEX[seg], k) for k, g in enumerate(groups) for seg in GROUPS[g]]
+    return np.array([p[0] for p in pairs], dtype=int), np.array([p[1] for p in pairs], dtype=int)

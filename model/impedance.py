@@ -4,10 +4,17 @@ The 13 free masses and the 14 springs form a tree (Table 2.2: H–N–UT, UT–C
 the legs on LT) whose only links to the platform are K13 and K14 (the feet). The dynamic
 stiffness ``Z(ω) = K + jωC − ω²M`` therefore has the tree's sparsity, and ``Z T = (K + jωC) 1``
 (the transmissibility, see :mod:`model.body`) is solved exactly by eliminating the leaves
-towards a root and substituting back: no fill-in, about 100 complex operations per frequency,
-each vectorised over all frequencies (and over a batch of subjects). This is the "impedance
-method" by which the thesis obtained its responses (§2.3): each eliminated subtree is replaced
-by its dynamic stiffness seen from its parent, ``Z_p ← Z_p − k*² / Z_i`` with ``k* = k + jωc``.
+towards a root and substituting back: no fill-in. This is the "impedance method" by which the
+thesis obtained its responses (§2.3): each eliminated subtree is replaced by its dynamic
+stiffness seen from its parent, ``Z_p ← Z_p − k*² / Z_i`` with ``k* = k + jωc``.
+
+Speed: the masses are taken level by level (all nodes at one depth from the root LT together:
+CT RUL LUL, then UT RLL LLL, then N RUA LUA, then H RLA LLA), so one elimination or
+substitution step is one numpy operation on a (…, 3, F) slice, vectorised over the frequencies
+and over a batch of subjects: about 40 numpy calls per evaluation whatever the number of
+frequencies. :data:`TREE` is that plan, computed once from SPRING_TABLE; callers that evaluate
+one model many times keep its arrays in tree order (:func:`tree_order`) and call
+:func:`transmissibility_ordered`, which skips the reordering.
 
 Accuracy: tested against the 13 x 13 direct solve (tests/test_model_fast.py) to 1e-9 relative
 for every output of Models 1, 3 and 4, and against a 40-digit reference; only Model 2's
@@ -19,6 +26,9 @@ Units: kg, N/m, N·s/m, Hz in; dimensionless complex transmissibility out.
 """
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import numpy as np
 
 from .elements import FREE_NAMES, SPRING_TABLE
@@ -27,32 +37,164 @@ TWO_PI = 2.0 * np.pi
 ROOT = "LT"
 
 
-def _tree() -> tuple[tuple[tuple[int, int | None, int | None], ...], tuple[tuple[int, int], ...]]:
-    """(order, ground): ``order`` lists (node, parent, spring) root first (parent None for the
-    root), every node after its parent; ``ground`` lists (node, spring) of the platform links."""
+@dataclasses.dataclass(frozen=True)
+class Level:
+    """The nodes at one depth: tree positions ``start:stop`` (their springs to the parent at
+    spring positions ``start - 1:stop - 1``); their parents either one node (``parent``) or
+    the consecutive positions ``parent_start:parent_start + (stop - start)`` in the same order
+    (``parent`` None); ``loaded``: some node of this level carries a platform load (its subtree
+    holds a foot link); ``odd``: at an odd depth from the root."""
+
+    start: int
+    stop: int
+    parent: int | None
+    parent_start: int | None
+    loaded: bool
+    odd: bool = False            # at an odd depth from the root
+
+
+@dataclasses.dataclass(frozen=True)
+class Tree:
+    """The elimination plan. Tree position p holds free mass ``nodes[p]`` (FREE_NAMES index);
+    spring position s < 12 is the spring from tree position s + 1 to its parent, positions 12
+    and up the platform links, ``springs[s]`` (SPRING_TABLE index); ``ground[g]`` is the tree
+    position of platform link 12 + g; ``unorder`` maps tree order back to FREE_NAMES order."""
+
+    nodes: tuple[int, ...]
+    springs: tuple[int, ...]
+    ground: slice
+    levels: tuple[Level, ...]
+    unorder: np.ndarray
+
+
+def _plan() -> Tree:
     idx = {x: i for i, x in enumerate(FREE_NAMES)}
     adj: dict[int, list[tuple[int, int]]] = {i: [] for i in range(len(FREE_NAMES))}
-    ground = []
+    ground_links = []
     for j, (_, upper, lower, _) in enumerate(SPRING_TABLE):
         if upper in idx and lower in idx:
             adj[idx[upper]].append((idx[lower], j))
             adj[idx[lower]].append((idx[upper], j))
         else:
-            ground.append((idx[upper] if upper in idx else idx[lower], j))
-    order, seen, stack = [], {idx[ROOT]}, [(idx[ROOT], None, None)]
-    while stack:
-        node, parent, spring = stack.pop()
-        order.append((node, parent, spring))
-        for other, j in adj[node]:
-            if other not in seen:
-                seen.add(other)
-                stack.append((other, node, j))
-    if len(order) != len(FREE_NAMES):
+            ground_links.append((idx[upper] if upper in idx else idx[lower], j))
+    parent, spring, depth = {idx[ROOT]: None}, {}, {idx[ROOT]: 0}
+    frontier = [idx[ROOT]]
+    while frontier:                                   # breadth first: depth of every node
+        nxt = []
+        for node in frontier:
+            for other, j in adj[node]:
+                if other not in depth:
+                    parent[other], spring[other], depth[other] = node, j, depth[node] + 1
+                    nxt.append(other)
+        frontier = nxt
+    if len(depth) != len(FREE_NAMES) or len(SPRING_TABLE) != len(FREE_NAMES) - 1 + len(ground_links):
         raise AssertionError("the springs of SPRING_TABLE do not form a tree over FREE_NAMES")
-    return tuple(order), tuple(ground)
+    nodes = [idx[ROOT]]
+    loaded_nodes = {n for n, _ in ground_links}
+    for n in list(loaded_nodes):                      # a load reaches the root through ancestors
+        while parent[n] is not None:
+            n = parent[n]
+            loaded_nodes.add(n)
+    levels = []
+    for d in range(1, max(depth.values()) + 1):
+        pos = {n: p for p, n in enumerate(nodes)}
+        at_d = sorted((n for n in depth if depth[n] == d), key=lambda n: (pos[parent[n]], n))
+        start = len(nodes)
+        nodes += at_d
+        parents = [pos[parent[n]] for n in at_d]
+        if len(set(parents)) == 1:
+            lev = Level(start, len(nodes), parents[0], None, False)
+        elif parents == list(range(parents[0], parents[0] + len(parents))):
+            lev = Level(start, len(nodes), None, parents[0], False)
+        else:
+            raise AssertionError(f"level {d}: parents {parents} are neither one node nor a run")
+        levels.append(dataclasses.replace(lev, loaded=any(n in loaded_nodes for n in at_d),
+                                          odd=bool(d % 2)))
+    pos = {n: p for p, n in enumerate(nodes)}
+    ground_pos = sorted(pos[n] for n, _ in ground_links)
+    ground_links.sort(key=lambda t: pos[t[0]])
+    if ground_pos != list(range(ground_pos[0], ground_pos[0] + len(ground_pos))):
+        raise AssertionError("the platform links are not on consecutive tree positions")
+    springs = tuple(spring[n] for n in nodes[1:]) + tuple(j for _, j in ground_links)
+    return Tree(nodes=tuple(nodes), springs=springs,
+                ground=slice(ground_pos[0], ground_pos[-1] + 1), levels=tuple(levels),
+                unorder=np.argsort(nodes))
 
 
-ORDER, GROUND = _tree()
+TREE = _plan()
+_NODES = np.array(TREE.nodes)
+_SPRINGS = np.array(TREE.springs)
+_N = len(TREE.nodes)
+
+
+# The elimination below is written out for this tree (the thesis' Table 2.2): checked here.
+_EXPECTED = (Level(1, 4, 0, None, True, True), Level(4, 7, None, 1, True, False),
+             Level(7, 10, 4, None, False, True), Level(10, 13, None, 7, False, False))
+if TREE.levels != _EXPECTED or TREE.ground != slice(5, 7):
+    raise AssertionError("model.impedance.response is written for the tree LT <- (CT RUL LUL) "
+                         "<- (UT RLL LLL) <- (N RUA LUA) <- (H RLA LLA), feet on RLL LLL; "
+                         f"SPRING_TABLE now gives {TREE}")
+#: rows of :func:`coefficients`: 0..13 the springs k* in tree order (0..11: of tree positions
+#: 1..12 to their parents; 12, 13: the platform links of RLL, LLL), 14..26 the diagonal Z of
+#: the dynamic stiffness at tree positions 0..12
+ROWS = 2 * _N + 1
+
+
+def _maps() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The linear maps from mass (13), spring (14) and dashpot (14) values, FREE_NAMES and
+    SPRING_TABLE order, to the coefficients (27 rows x 3 powers of s, flat)."""
+    mm, mk, mc = (np.zeros((n, ROWS, 3)) for n in (_N, len(SPRING_TABLE), len(SPRING_TABLE)))
+    for p, node in enumerate(TREE.nodes):
+        mm[node, _N + 1 + p, 2] = 1.0                        # Z: s² m
+    for row, j in enumerate(TREE.springs):
+        for out, power in ((mk, 0), (mc, 1)):                # k, c: powers 0 and 1 of s
+            out[j, row, power] = 1.0                         # k* = k + s c
+            if row < _N - 1:                                 # the spring of position row + 1
+                out[j, _N + 1 + row + 1, power] += 1.0       # Z: on both of its ends
+                out[j, _N + 1 + _parent_position(row + 1), power] += 1.0
+            else:                                            # a platform link
+                out[j, _N + 1 + TREE.ground.start + row - (_N - 1), power] += 1.0
+    return tuple(x.reshape(x.shape[0], -1) for x in (mm, mk, mc))
+
+
+def _parent_position(child: int) -> int:
+    for lev in TREE.levels:
+        if lev.start <= child < lev.stop:
+            return lev.parent if lev.parent is not None else lev.parent_start + child - lev.start
+    raise AssertionError(child)
+
+
+_MAP_MASS, _MAP_SPRING, _MAP_DASHPOT = _maps()
+
+
+def coefficients(mass_kg, spring_N_per_m, dashpot_N_s_per_m) -> np.ndarray:
+    """The frequency-independent part of an evaluation, (27, ..., 3) complex: the :data:`ROWS`
+    rows (the springs' k* = k + s c and the masses' Z = K_ii + s C_ii + s² m_i, tree order),
+    the batch dimensions, and per row the factors of 1, s, s² (s = jω). Linear in the inputs:
+    (..., 13) masses (kg), (..., 14) springs (N/m) and dashpots (N·s/m) in FREE_NAMES /
+    SPRING_TABLE order. Keep it to evaluate one model again (:func:`response`); where only
+    the dashpots change, :func:`coefficients_of_dashpots` adds them to a fixed part."""
+    m = np.asarray(mass_kg, dtype=float)
+    k = np.asarray(spring_N_per_m, dtype=float)
+    c = np.asarray(dashpot_N_s_per_m, dtype=float)
+    return _arrange(m @ _MAP_MASS + k @ _MAP_SPRING + c @ _MAP_DASHPOT)
+
+
+def coefficients_of_dashpots(fixed_flat, dashpot_N_s_per_m) -> np.ndarray:
+    """:func:`coefficients` from the masses' and springs' part kept flat (``fixed_flat``, from
+    :func:`fixed_coefficients`) and dashpots (..., 14) N·s/m."""
+    return _arrange(fixed_flat + np.asarray(dashpot_N_s_per_m, dtype=float) @ _MAP_DASHPOT)
+
+
+def fixed_coefficients(mass_kg, spring_N_per_m) -> np.ndarray:
+    """The masses' and springs' part of :func:`coefficients`, flat (..., 81) real."""
+    return (np.asarray(mass_kg, dtype=float) @ _MAP_MASS
+            + np.asarray(spring_N_per_m, dtype=float) @ _MAP_SPRING)
+
+
+def _arrange(flat: np.ndarray) -> np.ndarray:
+    out = flat.reshape(flat.shape[:-1] + (ROWS, 3))
+    return np.ascontiguousarray(np.moveaxis(out, -2, 0), dtype=complex)
 
 
 def transmissibility(mass_kg, spring_N_per_m, dashpot_N_s_per_m, freq_hz) -> np.ndarray:
@@ -61,27 +203,77 @@ def transmissibility(mass_kg, spring_N_per_m, dashpot_N_s_per_m, freq_hz) -> np.
     ``mass_kg`` (..., 13) in FREE_NAMES order; ``spring_N_per_m``, ``dashpot_N_s_per_m``
     (..., 14) in SPRING_TABLE order; leading dimensions are a batch of subjects.
     Returns (..., F, 13) for F = the flattened ``freq_hz``."""
-    m = np.asarray(mass_kg, dtype=float)
-    k = np.asarray(spring_N_per_m, dtype=float)
-    c = np.asarray(dashpot_N_s_per_m, dtype=float)
-    w = TWO_PI * np.asarray(freq_hz, dtype=float).reshape(-1)
-    batch = np.broadcast_shapes(m.shape[:-1], k.shape[:-1], c.shape[:-1])
-    ks = k[..., :, None] + 1j * c[..., :, None] * w              # (..., 14, F)
-    Z = np.broadcast_to(-(w * w) * m[..., :, None], batch + (m.shape[-1], w.size)).astype(complex)
-    b = np.zeros_like(Z)
-    for node, parent, j in ORDER[1:]:
-        Z[..., node, :] += ks[..., j, :]
-        Z[..., parent, :] += ks[..., j, :]
-    for node, j in GROUND:
-        Z[..., node, :] += ks[..., j, :]
-        b[..., node, :] += ks[..., j, :]
-    for node, parent, j in reversed(ORDER[1:]):          # leaves first: eliminate the subtree
-        q = ks[..., j, :] / Z[..., node, :]
-        Z[..., parent, :] -= q * ks[..., j, :]
-        b[..., parent, :] += q * b[..., node, :]
-    T = np.empty_like(b)
-    root = ORDER[0][0]
-    T[..., root, :] = b[..., root, :] / Z[..., root, :]
-    for node, parent, j in ORDER[1:]:                    # root first: substitute back
-        T[..., node, :] = (b[..., node, :] + ks[..., j, :] * T[..., parent, :]) / Z[..., node, :]
-    return np.swapaxes(T, -1, -2)
+    return response(coefficients(mass_kg, spring_N_per_m, dashpot_N_s_per_m), freq_hz)
+
+
+_POWERS = np.arange(3)[:, None]
+
+
+def powers_of_s(freq_hz) -> np.ndarray:
+    """(3, F) complex: 1, s, s² at s = j 2π f (exact: s² = −ω² + 0j) for the flattened
+    ``freq_hz`` (Hz), for :func:`response_at`."""
+    return ((1j * TWO_PI) * np.asarray(freq_hz, dtype=float).reshape(-1)) ** _POWERS
+
+
+def response(coef, freq_hz) -> np.ndarray:
+    """The transmissibility (..., F, 13), FREE_NAMES order, from :func:`coefficients`
+    (27, ..., 3) at the frequencies ``freq_hz`` (flattened, F)."""
+    return response_at(coef, powers_of_s(freq_hz))
+
+
+#: points (subjects x frequencies) evaluated per block: the working arrays of a block stay in
+#: the processor's cache (a batch of 200 subjects x 400 frequencies in blocks runs 3x faster
+#: than in one piece)
+BLOCK_POINTS = 4096
+
+
+def response_at(coef, powers) -> np.ndarray:
+    """:func:`response` at the frequencies given by their :func:`powers_of_s` (3, F), which a
+    caller evaluating many models at the same frequencies keeps. Large batches are evaluated in
+    blocks of about :data:`BLOCK_POINTS` points."""
+    batch, n_f = coef.shape[1:-1], powers.shape[-1]
+    n_b = math.prod(batch)
+    if n_b * n_f <= BLOCK_POINTS:
+        return _block(coef, powers)
+    flat = coef.reshape(coef.shape[0], n_b, 3)
+    out = np.empty((n_b, n_f, _N), complex)
+    step_b = max(1, BLOCK_POINTS // n_f)
+    step_f = min(n_f, BLOCK_POINTS)
+    for a in range(0, n_b, step_b):
+        for b in range(0, n_f, step_f):
+            out[a:a + step_b, b:b + step_f] = _block(flat[:, a:a + step_b],
+                                                     powers[:, b:b + step_f])
+    return out.reshape(batch + (n_f, _N))
+
+
+def _block(coef, powers) -> np.ndarray:
+    """:func:`response_at` in one piece.
+
+    Arrays are node first, (node, ..., F): every step below is one numpy operation on a slice
+    of three nodes (one level of the tree) for all subjects and frequencies at once."""
+    A = coef @ powers                               # (27, ..., F): k* and Z at every s
+    k, Z = A[:_N + 1], A[_N + 1:]                   # k* (14 springs), Z (13 masses), tree order
+    g = k[12:14]                                    # the platform links' push on RLL, LLL
+    q4 = k[9:12] / Z[10:13]                         # H, RLA, LLA onto N, RUA, LUA
+    Z[7:10] -= q4 * k[9:12]
+    q3 = k[6:9] / Z[7:10]                           # N, RUA, LUA onto UT
+    p3 = q3 * k[6:9]
+    Z[4] -= p3[0] + p3[1] + p3[2]
+    q2 = k[3:6] / Z[4:7]                            # UT, RLL, LLL onto CT, RUL, LUL
+    Z[1:4] -= q2 * k[3:6]
+    r2 = g / Z[5:7]                                 # b / Z of RLL, LLL
+    b1 = q2[1:3] * g                                # the push passed on to RUL, LUL
+    q1 = k[0:3] / Z[1:4]                            # CT, RUL, LUL onto LT
+    p1 = q1 * k[0:3]
+    Z[0] -= p1[0] + p1[1] + p1[2]
+    r1 = b1 / Z[2:4]
+    T = np.empty(Z.shape, complex)                  # back, root first: T = q T_parent + b / Z
+    p1 = q1[1:3] * b1
+    np.divide(p1[0] + p1[1], Z[0], out=T[0])
+    np.multiply(q1, T[0], out=T[1:4])
+    T[2:4] += r1
+    np.multiply(q2, T[1:4], out=T[4:7])
+    T[5:7] += r2
+    np.multiply(q3, T[4], out=T[7:10])
+    np.multiply(q4, T[7:10], out=T[10:13])
+    return T[TREE.unorder].transpose(tuple(range(1, T.ndim)) + (0,))

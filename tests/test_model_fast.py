@@ -79,7 +79,9 @@ def test_batches_of_subjects(models):
     T = impedance.transmissibility(mass, k, c, f)
     assert T.shape == (3, 40, 13)
     for i, x in enumerate(ms):
-        assert np.array_equal(T[i], x.frf_all(f))
+        # the same to rounding: one BLAS product forms k + jωc and K_ii + jωC_ii − ω²m_i, and
+        # BLAS may take another kernel (fused multiply-add or not) for a stack than for one
+        assert np.allclose(T[i], x.frf_all(f), rtol=1e-13, atol=0)
         d = relative_response_direct(x.mass_kg, x.stiffness_N_per_m, x.damping_N_s_per_m, f)
         assert np.allclose(T[i], d, rtol=1e-9, atol=0)
 
@@ -107,3 +109,38 @@ def test_modes_reproduce_the_response_and_give_the_decay_times(models, key):
     expect = sorted({round(float(-1 / x.real), 12) for x in p[seen]}, reverse=True)
     assert sorted({round(float(t), 12) for t in tau}, reverse=True) == expect
     assert m.decay_time_constants_s().max() >= tau.max()
+
+
+def test_large_batches_are_evaluated_in_blocks_with_the_same_result(models, monkeypatch):
+    """A batch larger than impedance.BLOCK_POINTS is cut into blocks of subjects (and of
+    frequencies, for a long grid); the result is the one-piece evaluation's (to rounding: BLAS
+    may form k + jωc another way for another block shape)."""
+    ms = [models[("us-50th-male", 3)], models[("in-subject-mj", 2)], models[("in-50th-male", 4)]]
+    mass = np.stack([np.diag(x.mass_kg) for x in ms])
+    k = np.stack([[s.stiffness_N_per_m for s in x.springs] for x in ms])
+    c = np.stack([[s.damping_N_s_per_m for s in x.springs] for x in ms])
+    f = np.linspace(0.5, 80.0, 50)
+    whole = impedance.transmissibility(mass, k, c, f)
+    for points in (60, 20, 7):            # 1 subject per block; a block is part of the grid
+        monkeypatch.setattr(impedance, "BLOCK_POINTS", points)
+        assert np.allclose(impedance.transmissibility(mass, k, c, f), whole, rtol=1e-13, atol=0)
+        assert np.allclose(impedance.transmissibility(mass[1], k[1], c[1], f), whole[1],
+                           rtol=1e-13, atol=0)
+    monkeypatch.undo()
+    two_d = impedance.transmissibility(mass[None], k[None], c[None], f)
+    assert two_d.shape == (1, 3, 50, 13) and np.allclose(two_d[0], whole, rtol=1e-13, atol=0)
+
+
+def test_damping_model_keeps_masses_and_springs_and_changes_only_the_dashpots():
+    """DampingModel at the subject's own modulus (the fit without --fit-modulus) keeps the
+    masses' and springs' part; it equals the evaluation from all elements, and the model."""
+    from model import load_subject
+    from model.damping import DampingModel
+    dm = DampingModel.from_subject(load_subject("us-50th-male"), 3)
+    f = np.linspace(1.0, 60.0, 37)
+    z = dm.damping_ratio * np.array([[1.0], [0.5], [1.7]])
+    kept = dm.frf_all(z, f)
+    general = dm.frf_all(z, f, np.ones(3))            # the modulus path: everything rebuilt
+    assert np.allclose(kept, general, rtol=1e-13, atol=0)
+    assert np.allclose(kept[0], dm.model.frf_all(f), rtol=1e-13, atol=0)
+    assert not np.allclose(kept[1], kept[0], rtol=1e-3)
