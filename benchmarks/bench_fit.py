@@ -84,10 +84,21 @@ def main() -> int:
                       f"({100 * (c.value / t - 1):+6.2f} %, {(c.value - t) / c.stderr:+6.2f} "
                       f"stderr)  {'determined' if c.determined else 'not determined'}")
         steps = read_recording(copy).steps
+        feet_err = 100 * (r.damping_ratio["RF"] / truth["RF"] - 1)
+        feet_k = abs(r.damping_ratio["RF"] - truth["RF"]) / r.stderr["RF"]
+        worst = max((abs(r.damping_ratio[GROUPS[g][0]] - truth[GROUPS[g][0]])
+                     / r.stderr[GROUPS[g][0]] for g in r.parameters
+                     if g != "modulus" and r.determined[GROUPS[g][0]]), default=0.0)
+        held = abs(feet_err) <= 10 and feet_k <= 3 and worst <= 3 and t_fit < 5
+        print(f"done-when: feet {feet_err:+.1f} % ({feet_k:.2f} stderr; within 10 % and 3); "
+              f"determined ratios within {worst:.2f} stderr (3); fit {t_fit:.2f} s (< 5 s): "
+              + ("HOLDS" if held else "DOES NOT HOLD"))
     # model evaluations per second (head transmissibility at the recording's frequencies)
     dm = DampingModel.from_subject(load_subject("us-50th-male"), 3)
     f = np.asarray(steps["frequency_hz"])
     rng = np.random.default_rng(0)
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())} "
+          f"({os.cpu_count()} cores)")
     for batch in (1, 13, 200):
         zeta = dm.damping_ratio * rng.uniform(0.8, 1.2, size=(batch, len(SEGMENT_NAMES)))
         n, t0 = 0, time.perf_counter()

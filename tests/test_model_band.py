@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from model import SEGMENT_NAMES, load_subject
-from model.band import MODULUS_SIGMA_LN, prediction_band
+from model import ANTHROPOMETRY_KEYS, SEGMENT_NAMES, load_subject
+from model.band import MEASUREMENT_SD_CM, MODULUS_SIGMA_LN, Uncertainties, prediction_band
 from model.damping import CLOSURE_RANGES, GROUPS, DampingModel
 from wbvcli.main import main
 
@@ -27,8 +27,16 @@ def test_brackets_the_nominal(band):
     n = np.abs(band.nominal)
     assert np.all(band.p05 <= n) and np.all(n <= band.p95)
     assert np.all(band.p05 > 0) and np.all(band.p95 > band.p05)
-    # widened only where the nominal is a sharp extreme: the arms' antiresonance near 22 Hz
-    assert set(F[band.widened]) <= {22.25}
+    # widened only where the nominal is an extreme that the draws move away from: at a
+    # resonance (5.25, 27.5 Hz: a draw of another modulus has its peak elsewhere, lower here)
+    # or the arms' antiresonance near 22 Hz
+    assert band.widened.any()
+    fine = np.arange(1.0, 60.0, 0.01)
+    t = np.abs(DampingModel.from_subject(load_subject("us-50th-male"), 3).model.transmissibility(
+        fine, to="H"))
+    extremes = fine[1:-1][(np.diff(np.sign(np.diff(t))) != 0)]
+    for f in F[band.widened]:
+        assert np.min(np.abs(extremes - f)) < 0.6, f
 
 
 def test_each_source_alone(subject):
@@ -55,9 +63,50 @@ def test_each_source_alone(subject):
     peak_hi = np.abs(dm.head(z, [5.25]))[0]
     assert parts["damping"].p95[2] <= peak_hi
     assert parts["damping"].p95[2] > np.abs(parts["damping"].nominal[2])
-    # modulus alone, quasi-static end (2 Hz): |T| barely depends on E
-    assert width["modulus"][0] / np.abs(parts["modulus"].nominal[0]) < 0.2
-    assert MODULUS_SIGMA_LN == 0.2
+    # modulus alone: narrowest at the quasi-static end (2 Hz), relative to |T|
+    rel_mod = width["modulus"] / np.abs(parts["modulus"].nominal)
+    assert np.argmin(rel_mod) == 0 and rel_mod[0] < 0.35
+
+
+def test_modulus_spread_is_the_leg_stiffness_range_the_thesis_cites():
+    """σ_ln of the modulus factor: Greene and McMahon's five subjects, 19.7-55.3 kN/m (thesis
+    §3.1), their log-range over the mean range of five normal draws (2.326)."""
+    assert MODULUS_SIGMA_LN == pytest.approx(np.log(55.3 / 19.7) / 2.326, rel=1e-12)
+    assert 0.44 < MODULUS_SIGMA_LN < 0.45
+    rng = np.random.default_rng(1)
+    ranges = np.ptp(rng.normal(size=(200000, 5)), axis=1)
+    assert ranges.mean() == pytest.approx(2.326, abs=0.005)
+
+
+@pytest.mark.parametrize("source", ["anthropometry", "modulus", "damping"])
+def test_band_widens_when_an_uncertainty_is_widened(subject, source):
+    """Each documented spread, doubled, widens the band (the same draws, scaled: seed fixed);
+    at zero the band is the nominal; every band brackets the nominal."""
+    kw = dict(samples=200, sources=(source,))
+    base = prediction_band(subject, F, **kw)
+    wide = prediction_band(subject, F, uncertainties=Uncertainties(**{source: 2.0}), **kw)
+    exact = prediction_band(subject, F, uncertainties=Uncertainties(**{source: 0.0}), **kw)
+    for b in (base, wide, exact):
+        n = np.abs(b.nominal)
+        assert np.all(b.p05 <= n) and np.all(n <= b.p95)
+    w_base, w_wide = base.p95 - base.p05, wide.p95 - wide.p05
+    # wider nearly everywhere; not twice as wide: |T| >= 0 and a resonance moved far away
+    # leaves |T| small, so the percentiles saturate (the modulus at 2 x 0.44 most)
+    assert np.mean(w_wide > w_base) >= 0.8 and w_wide.sum() > 1.2 * w_base.sum()
+    assert np.allclose(exact.p05, np.abs(exact.nominal)) and np.allclose(exact.p95, exact.p05)
+    assert base.to_dict()["band"]["uncertainties"]["modulus_sigma_ln"] == MODULUS_SIGMA_LN
+
+
+def test_measurement_errors_are_iso_20685_allowable_errors_by_kind():
+    assert set(MEASUREMENT_SD_CM) == set(ANTHROPOMETRY_KEYS)
+    assert MEASUREMENT_SD_CM["standing_height"] == 0.4          # heights
+    assert MEASUREMENT_SD_CM["shoulder_to_elbow_length"] == 0.5  # segment lengths
+    assert MEASUREMENT_SD_CM["chest_depth"] == 0.5               # depths
+    assert MEASUREMENT_SD_CM["thigh_circumference"] == 0.9       # large girths
+    assert MEASUREMENT_SD_CM["calf_circumference"] == 0.4        # small girths
+    assert MEASUREMENT_SD_CM["foot_length"] == 0.2               # foot
+    with pytest.raises(ValueError, match="modulus"):
+        Uncertainties(modulus=-1.0)
 
 
 def _first(group):
