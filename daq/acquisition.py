@@ -107,25 +107,52 @@ class Acquisition:
                                  channel_info=str(getattr(self._bus, "channel_info", "")))
         self._bus_desc = f"{self.bus_settings.get('interface')}:{self.bus_settings.get('channel')}"
         self._stop_evt = threading.Event()
-        self._thread = threading.Thread(target=self._reader, name="daq-can-reader", daemon=True)
-        self._thread.start()
+        self._thread: threading.Thread | None = None
+        if not self.time.consumer_paces:
+            self._thread = threading.Thread(target=self._reader, name="daq-can-reader", daemon=True)
+            self._thread.start()
 
-    # --- receive thread: queue the nodes' frames, nothing else ------------------------------
+    # --- receiving: queue the nodes' frames, nothing else -----------------------------------
+    # On hardware a receive thread queues frames between the consumer's calls (a real bus does
+    # not wait). Where the rig produces only what the consumer allows (the simulated rig's
+    # back-pressure, ``TimePolicy.consumer_paces``) the backlog is bounded, so the consumer
+    # receives in its own calls (``_pump``): no hand-over of Python's interpreter lock between
+    # two threads at every syscall of the control loop.
+    def _take(self, msg) -> None:
+        fid = msg.arbitration_id
+        if fid in self._accel_ids:
+            if len(msg.data) == 8 and not msg.is_extended_id:
+                self._rx.append((fid, msg.data))
+            else:  # wrong length or an extended id that happens to match: not ours
+                self._bad_frames[fid] = self._bad_frames.get(fid, 0) + 1
+        elif fid in self._status_msg and len(msg.data) == 4 and not msg.is_extended_id:
+            self._status_q.append((fid, bytes(msg.data)))
+
     def _reader(self) -> None:
-        recv, accel, status, stop = self._bus.recv, self._accel_ids, self._status_msg, self._stop_evt
-        bad, append = self._bad_frames, self._rx.append
+        recv, take, stop = self._bus.recv, self._take, self._stop_evt
         try:
             while not stop.is_set():
                 msg = recv(0.05)
-                if msg is None:
-                    continue
-                if msg.arbitration_id in accel:
-                    if len(msg.data) == 8 and not msg.is_extended_id:
-                        append((msg.arbitration_id, msg.data))
-                    else:  # wrong length or an extended id that happens to match: not ours
-                        bad[msg.arbitration_id] = bad.get(msg.arbitration_id, 0) + 1
-                elif msg.arbitration_id in status and len(msg.data) == 4 and not msg.is_extended_id:
-                    self._status_q.append((msg.arbitration_id, bytes(msg.data)))
+                if msg is not None:
+                    take(msg)
+        except Exception as exc:  # noqa: BLE001 - handed to the consumer as StreamLost
+            self._reader_error = exc
+
+    def _pump(self, timeout_s: float = 0.0) -> None:
+        """Without a receive thread: take in every frame received, waiting up to ``timeout_s``
+        (wall time) for the first; with one: wait ``timeout_s``."""
+        if self._thread is not None:
+            if timeout_s > 0:
+                _time.sleep(timeout_s)
+            return
+        if self._reader_error is not None or self._stop_evt.is_set():
+            return
+        recv, take = self._bus.recv, self._take
+        try:
+            msg = recv(timeout_s)
+            while msg is not None:
+                take(msg)
+                msg = recv(0.0)
         except Exception as exc:  # noqa: BLE001 - handed to the consumer as StreamLost
             self._reader_error = exc
 
@@ -135,6 +162,7 @@ class Acquisition:
         self._check_reader()
         self._status_q.clear()
         fid, data = F.encode_node_cmd(self._db, F.NODE_ALL, command, rate)
+        self.time.commanded()
         try:
             self._bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False), timeout=1.0)
         except (can.CanError, OSError) as exc:
@@ -142,6 +170,7 @@ class Acquisition:
         answers: dict[str, dict] = {}
 
         def all_answered(slice_s: float):
+            self._pump()
             self._check_reader()
             while self._status_q:
                 fid, payload = self._status_q.popleft()
@@ -151,7 +180,7 @@ class Acquisition:
                     answers[role] = st
             if len(answers) == len(ROLES):
                 return answers
-            _time.sleep(min(slice_s, _POLL_S))
+            self._pump(min(slice_s, _POLL_S))
             return None
 
         if self.time.wait(self.command_timeout_s, all_answered, what=f"STATUS answers to NODE_CMD {what}") is None:
@@ -213,7 +242,8 @@ class Acquisition:
             self.stop()
         finally:
             self._stop_evt.set()
-            self._thread.join(timeout=2.0)
+            if self._thread is not None:
+                self._thread.join(timeout=2.0)
             self._bus.shutdown()
 
     def __enter__(self) -> "Acquisition":
@@ -242,6 +272,7 @@ class Acquisition:
         if self._fault is not None:
             raise self._fault
         try:
+            self._pump()
             self._check_reader()
             rx = self._rx
             items = [rx.popleft() for _ in range(len(rx))]   # one snapshot of both nodes
@@ -270,9 +301,10 @@ class Acquisition:
 
     def newest_sample(self) -> int:
         """The newest sample index both nodes have reached (-1 before any): the rig's 'now' x
-        rate. Received, or on the simulated rig its clock's (``TimePolicy.now_sample``), which
-        is exact, may be ahead of what has arrived yet, and is known after a stream fault too
-        (then returned instead of raising the fault)."""
+        rate. Received, or on the simulated rig its clock's (``TimePolicy.now_sample``: exact as
+        of the last block asked for, or of this call after a command to the rig), which may be
+        ahead of what has arrived yet, and is known after a stream fault too (then returned
+        instead of raising the fault)."""
         now = self.time.now_sample() if self._started else None
         if now is not None and self._fault is not None:
             return now - 1
@@ -299,7 +331,7 @@ class Acquisition:
             self._poll()
             if all(s.newest_sample >= end for s in streams):
                 return True
-            _time.sleep(min(slice_s, _POLL_S))
+            self._pump(min(slice_s, _POLL_S))
             return None
 
         def progressed() -> bool:

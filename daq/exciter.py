@@ -131,6 +131,7 @@ class ExciterController(abc.ABC):
                 self._resync()
             self._discard_input()
             self._desynced = True  # until a complete reply line has been read
+            self.time.commanded()
             self._send_line(line)
             reply = self.time.wait(self.timeout_s, self._recv_line, what=f"the reply to {line!r}")
             if reply is None:
@@ -150,6 +151,7 @@ class ExciterController(abc.ABC):
         """Send ``*IDN?`` and drop reply lines until the identity comes back (within
         RESYNC_TIMEOUTS x timeout_s: a device that answered late may still be busy)."""
         self._discard_input()
+        self.time.commanded()
         self._send_line("*IDN?")
         seen = [0]
 

@@ -11,8 +11,9 @@ One object, two settings, chosen where the rig is composed (``daq.open_rig(confi
   ``sim_clock``). A simulation that falls behind the speed asked (a busy host, a stalled
   process) runs slower and says so (:meth:`SimulatedRigTime.achieved`), never a false fault.
   It also paces the simulated rig by back-pressure: the rig never runs beyond the ``HOLD``
-  the host last gave it. After each block the consumer holds the rig at what it asked for plus
-  ``LEAD_S``, so the rig never runs ahead of what the host has seen (this is what makes
+  the host last gave it. With each block the consumer holds the rig at what it asked for plus
+  ``LEAD_S`` (in one packet with a ``NOW?`` whose reply :meth:`SimulatedRigTime.now_sample`
+  reads next, unless a command went to the rig since: :meth:`TimePolicy.commanded`), so the rig never runs ahead of what the host has seen (this is what makes
   ``--speed max`` possible: the rig runs as fast as its data is consumed); a host that does
   not look (busy, stalled) holds the rig's clock with it.
 
@@ -38,6 +39,7 @@ after a lost stream, and must not freeze the rig's ramp-down). Units: s, samples
 from __future__ import annotations
 
 import abc
+import select
 import socket
 import threading
 import time
@@ -102,6 +104,9 @@ class TimePolicy(abc.ABC):
 
     simulated: bool = False
     name: str = ""
+    #: the rig produces only what the consumer allows (back-pressure), so its backlog is bounded
+    #: and the consumer may receive the stream in its own calls (no receive thread)
+    consumer_paces: bool = False
 
     @abc.abstractmethod
     def wait(self, timeout_s: float, attempt: Callable[[float], T | None],
@@ -117,6 +122,10 @@ class TimePolicy(abc.ABC):
     def consumed(self, stream_sample: int, ahead: int = 0) -> None:
         """The consumer has read the nodes' samples before ``stream_sample`` and is about to ask
         for ``ahead`` more (back-pressure on the simulated rig; nothing on hardware)."""
+
+    def commanded(self) -> None:
+        """A command is about to go to the rig (a serial request, a node command): whatever is
+        known of the rig's 'now' is from before it (the next :meth:`now_sample` asks afresh)."""
 
     def release(self) -> None:
         """The consumer stops reading (stream stopped or lost): the rig runs at its own pace."""
@@ -166,6 +175,7 @@ class SimulatedRigTime(TimePolicy):
 
     simulated = True
     name = "simulated rig"
+    consumer_paces = True
 
     def __init__(self, address, speed: float | None = None):
         host, port = parse_address(address) if isinstance(address, str) else (address[0], int(address[1]))
@@ -177,6 +187,8 @@ class SimulatedRigTime(TimePolicy):
         self._sock.settimeout(STALL_WALL_S)
         self._lock = threading.Lock()
         self._buf = b""
+        self._unread = 0              # NOW? requests sent whose replies have not been read
+        self._prefetched = False      # the unread NOW? was sent with the consumer's last hold
         self._held = -1               # the hold sent last (rig sample)
         self._offset = 0              # rig sample of the nodes' sample 0 (their last START)
         self._closed = False
@@ -195,34 +207,68 @@ class SimulatedRigTime(TimePolicy):
         except OSError as exc:
             raise RigClockStalled(f"simulated rig clock: connection lost ({exc}): the simulation is gone") from exc
 
-    def _query(self) -> RigNow:
+    def _query(self, ask: bool = True) -> RigNow:
+        """The rig's 'now': the reply to a ``NOW?`` sent now (``ask``), or to the one sent last
+        (a prefetch: see :meth:`consumed`); replies to earlier requests are read and dropped."""
         with self._lock:
             if self._closed:
                 raise RigClockStalled("simulated rig clock: closed")
-            self._send(QUERY_NOW)
-            while b"\n" not in self._buf:
-                try:
-                    chunk = self._sock.recv(4096)
-                except socket.timeout:
-                    raise RigClockStalled(f"simulated rig clock: no answer for {STALL_WALL_S:g} s of "
-                                          "wall time: the simulation is stuck") from None
-                except OSError as exc:
-                    raise RigClockStalled(f"simulated rig clock: connection lost ({exc})") from exc
-                if not chunk:
-                    raise RigClockStalled("simulated rig clock: connection closed: the simulation is gone")
-                self._buf += chunk
-            line, _, self._buf = self._buf.partition(b"\n")
+            if ask:
+                self._send(QUERY_NOW)
+                self._unread += 1
+            self._prefetched = False
+            line = b""
+            while self._unread > 0:
+                while b"\n" not in self._buf:
+                    self._receive(block=True)
+                line, _, self._buf = self._buf.partition(b"\n")
+                self._unread -= 1
         try:
             return RigNow(*parse_now(line.decode("ascii", "replace")))
         except ValueError as exc:
             raise RigClockStalled(f"simulated rig clock: {exc}") from None
 
-    def _hold(self, rig_sample: int) -> None:
-        if rig_sample != self._held:
-            with self._lock:
-                if not self._closed:
-                    self._send(format_hold(rig_sample))
-            self._held = rig_sample
+    def _receive(self, block: bool) -> None:
+        """Append what the clock service sent to the buffer (``block``: wait for something)."""
+        try:
+            if not block and not select.select([self._sock], [], [], 0)[0]:
+                return
+            chunk = self._sock.recv(4096)
+        except socket.timeout:
+            raise RigClockStalled(f"simulated rig clock: no answer for {STALL_WALL_S:g} s of "
+                                  "wall time: the simulation is stuck") from None
+        except OSError as exc:
+            raise RigClockStalled(f"simulated rig clock: connection lost ({exc})") from exc
+        if not chunk:
+            raise RigClockStalled("simulated rig clock: connection closed: the simulation is gone")
+        self._buf += chunk
+
+    def _drop_answered(self) -> None:
+        """Drop the replies to earlier NOW? that have arrived (never waits); keeps the last
+        unread one pending."""
+        if self._unread <= 1:
+            return
+        self._receive(block=False)
+        while self._unread > 1 and b"\n" in self._buf:
+            self._buf = self._buf.partition(b"\n")[2]
+            self._unread -= 1
+
+    def _hold(self, rig_sample: int, prefetch: bool = False) -> None:
+        """Send ``HOLD rig_sample`` (if it changed); ``prefetch``: a ``NOW?`` in the same packet
+        (one wake-up of the rig's clock service; the reply is read when it is needed)."""
+        with self._lock:
+            if self._closed:
+                return
+            lines = [format_hold(rig_sample)] if rig_sample != self._held else []
+            if prefetch:
+                lines.append(QUERY_NOW)
+            if lines:
+                self._send("\n".join(lines))
+            if prefetch:
+                self._unread += 1
+                self._prefetched = True
+                self._drop_answered()
+        self._held = rig_sample
 
     # --- the policy --------------------------------------------------------------------------
     def stream_started(self) -> None:
@@ -231,17 +277,23 @@ class SimulatedRigTime(TimePolicy):
             self._offset = now.rig_sample - now.stream_sample
 
     def consumed(self, stream_sample: int, ahead: int = 0) -> None:
-        # a new hold only when it moves by half the lead (about every other block): the rig
-        # stays between half a lead and a lead ahead of what was asked, with half the messages
+        # the hold (a lead beyond what is asked for) and a NOW? in one packet, once per block:
+        # the reply is read by the next now_sample() (the rig's 'now' as of this call, exact
+        # and never ahead of the rig), unless a command went to the rig in between
         target = self._offset + int(stream_sample) + int(ahead) + self._lead
-        if self._held < 0 or target - self._held >= self._lead // 2 or self._held - target > 2 * self._lead:
-            self._hold(target)
+        if self._held < 0 or target > self._held or self._held - target > 2 * self._lead:
+            self._hold(target, prefetch=True)
+        else:
+            self._hold(self._held, prefetch=True)
+
+    def commanded(self) -> None:
+        self._prefetched = False
 
     def release(self) -> None:
         self._hold(-1)
 
     def now_sample(self) -> int | None:
-        s = self._query().stream_sample
+        s = self._query(ask=not self._prefetched).stream_sample
         return s if s >= 0 else None
 
     def wait(self, timeout_s, attempt, progressed=None, what=""):

@@ -26,6 +26,7 @@ terminated at the end.
 from __future__ import annotations
 
 import datetime as _dt
+import importlib
 import json
 import math
 import sys
@@ -133,7 +134,8 @@ def _start_sim_rig(opt: SweepOptions, inp: SweepInputs, speed: float,
     args += ["--subject", sim_subject_path]
     for f in opt.sim_faults:
         args += ["--fault", f]
-    sim = SimRigProcess(args)
+    # what the engine needs first (the exposure meter's filters) imports while the rig starts
+    sim = SimRigProcess(args, while_starting=lambda: importlib.import_module("scipy.signal"))
     try:
         sim.start()
     except SimRigProcessError as exc:

@@ -45,8 +45,11 @@ class SimRigProcess:
     """Context manager; ``announcement`` is the dict the rig printed, ``proc`` the Popen."""
 
     def __init__(self, args=(), start_timeout_s: float = 30.0, kill_timeout_s: float = 5.0,
-                 python: str = sys.executable):
+                 python: str = sys.executable, while_starting=None):
         self.args = [str(a) for a in args]
+        #: called once the child is spawned, before its announcement is awaited: work of the
+        #: caller's that then runs beside the rig's own start-up (on another core)
+        self.while_starting = while_starting
         self.start_timeout_s = start_timeout_s
         self.kill_timeout_s = kill_timeout_s
         self.python = python
@@ -94,6 +97,8 @@ class SimRigProcess:
                                                name="sim-rig-stderr", daemon=True)
         self._stderr_thread.start()
         deadline = time.monotonic() + self.start_timeout_s
+        if self.while_starting is not None:
+            self.while_starting()
         line = b""
         while not line.endswith(b"\n"):
             left = deadline - time.monotonic()

@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from typing import Any, Iterable
 
 import numpy as np
-from scipy import signal
 
 from protocols.records import ExposureSummary
 
@@ -61,6 +60,13 @@ def wk_gain(freq_hz) -> np.ndarray | float:
     return float(g) if g.ndim == 0 else g
 
 
+def _signal():
+    """scipy.signal, imported on first use: importing it costs about 1 s, which ``wbv`` start-up
+    need not pay before the rig runs (``wbv sweep`` imports it while the simulated rig starts)."""
+    from scipy import signal
+    return signal
+
+
 def wk_sos(fs: float) -> np.ndarray:
     """Wk as digital second-order sections (scipy ``sos`` layout, shape (4, 6)) at fs (Hz).
 
@@ -74,7 +80,7 @@ def wk_sos(fs: float) -> np.ndarray:
         fw = min(f_warp, 0.45 * fs)
         ww = 2 * math.pi * fw
         k = ww / math.tan(ww / (2 * fs))          # prewarped bilinear: s = k (z-1)/(z+1)
-        bz, az = signal.bilinear(b, a, fs=k / 2)
+        bz, az = _signal().bilinear(b, a, fs=k / 2)
         bz = np.pad(bz, (3 - len(bz), 0)) if len(bz) < 3 else bz
         rows.append(np.concatenate([bz / az[0], az / az[0]]))
     return np.array(rows)
@@ -99,7 +105,7 @@ def fill_lost(x) -> np.ndarray:
 def weighted(x, fs: float) -> np.ndarray:
     """The Wk-weighted signal (m/s²) of x sampled at fs (Hz); lost samples first filled by
     :func:`fill_lost`."""
-    return signal.sosfilt(wk_sos(fs), fill_lost(x))
+    return _signal().sosfilt(wk_sos(fs), fill_lost(x))
 
 
 def weighted_rms(x, fs: float) -> float:
@@ -201,7 +207,7 @@ class ExposureMeter:
         self._last_valid, self._open_gap = float(x[last]), x.size - 1 - last
 
     def _integrate(self, x: np.ndarray, commit: bool) -> tuple[float, float]:
-        y, zi = signal.sosfilt(self.sos, x, zi=self.zi)
+        y, zi = _signal().sosfilt(self.sos, x, zi=self.zi)
         s2 = self.sum2 + float(np.dot(y, y)) / self.fs
         s4 = self.sum4 + float(np.sum(y ** 4)) / self.fs
         if commit:

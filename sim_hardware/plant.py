@@ -11,7 +11,9 @@ anti-alias filters form one continuous system
 
 Platform equation (platform-referred mass M, stiffness k, damping c, force per amp G):
 ``M a_p = G i - k x_p - c v_p - F_subject`` with ``F_subject = C_F z + D_F a_p``.
-It is discretised exactly for a first-order-hold input (``cont2discrete(..., "foh")``) and
+It is discretised exactly for a first-order-hold input (as ``scipy.signal.cont2discrete(...,
+"foh")``, here with ``scipy.linalg.expm``: importing scipy.signal would cost the rig's start-up
+about 0.7 s) and
 stepped ``block`` samples at a time: ``y = O x + T u``, ``x' = Φ x + Γ u`` (C-speed products, no
 Python loop per sample). The anti-alias filter is identical on both channels, so the head/feet
 ratio at any frequency is exactly the subject's transmissibility.
@@ -21,7 +23,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import scipy.signal
+import scipy.linalg
 
 from sim_hardware.params import RigParams
 
@@ -48,6 +50,37 @@ class ContinuousPlant:
         return h[:, :, 0].T
 
 
+def butter_lowpass_ss(order: int, wc_rad_s: float):
+    """(A, B, C, D) of the analog Butterworth low-pass of ``order`` with cutoff ``wc_rad_s``
+    (rad/s, unity DC gain), in the controller canonical form: exactly
+    ``scipy.signal.tf2ss(*scipy.signal.butter(order, wc_rad_s, analog=True))`` (tested)."""
+    m = np.arange(-order + 1, order, 2)
+    poles = -np.exp(1j * np.pi * m / (2 * order)) * wc_rad_s
+    a = np.real(np.poly(poles))                   # a[0] == 1
+    num = np.zeros(order + 1)
+    num[-1] = wc_rad_s ** order
+    A = np.zeros((order, order))
+    A[0] = -a[1:]
+    A[1:, :-1] = np.eye(order - 1)
+    B = np.eye(order, 1)
+    C = num[None, 1:] - np.outer(num[0], a[1:])
+    D = np.array([[num[0]]])
+    return A, B, C, D
+
+
+def discretise_foh(A, B, C, D, dt_s: float):
+    """(Ad, Bd, Cd, Dd) of the continuous system for a first-order-hold input over steps of
+    ``dt_s`` (s): exactly ``scipy.signal.cont2discrete(..., method="foh")`` (tested)."""
+    n, m = A.shape[0], B.shape[1]
+    em = np.zeros((n + 2 * m, n + 2 * m))
+    em[:n, :n] = A * dt_s
+    em[:n, n:n + m] = B * dt_s
+    em[n:n + m, n + m:] = np.eye(m)
+    ms = scipy.linalg.expm(em)
+    ms11, ms12, ms13 = ms[:n, :n], ms[:n, n:n + m], ms[:n, n + m:]
+    return ms11, ms12 - ms13 + ms11 @ ms13, C, D + C @ ms13
+
+
 def build_continuous(params: RigParams, subject_ss, sample_rate_hz: float) -> ContinuousPlant:
     """Couple exciter/lever/platform with the subject's state space (outputs ("H", "force"))."""
     names = tuple(subject_ss.output_names)
@@ -59,7 +92,7 @@ def build_continuous(params: RigParams, subject_ss, sample_rate_hz: float) -> Co
     G, k, c = params.force_per_amp_N, params.stiffness_N_per_m, params.damping_N_s_per_m
     # anti-alias filter (analog Butterworth, unity DC gain)
     wc = 2 * np.pi * params.antialias_cutoff_fraction * sample_rate_hz
-    Aa, Ba, Ca, Da = scipy.signal.tf2ss(*scipy.signal.butter(params.antialias_order, wc, analog=True))
+    Aa, Ba, Ca, Da = butter_lowpass_ss(params.antialias_order, wc)
     na = Aa.shape[0]
     n = 2 + ns + 2 * na
     sl_s = slice(2, 2 + ns)
@@ -106,8 +139,7 @@ class BlockStepper:
 
     def __init__(self, plant: ContinuousPlant, sample_rate_hz: float, block: int):
         dt = 1.0 / sample_rate_hz
-        Ad, Bd, Cd, Dd, _ = scipy.signal.cont2discrete((plant.A, plant.B, plant.C, plant.D), dt,
-                                                       method="foh")
+        Ad, Bd, Cd, Dd = discretise_foh(plant.A, plant.B, plant.C, plant.D, dt)
         if np.max(np.abs(np.linalg.eigvals(Ad))) >= 1.0:
             raise ValueError("discretised rig plant is not stable")
         n, p, N = Ad.shape[0], Cd.shape[0], block

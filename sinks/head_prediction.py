@@ -20,7 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.signal
 
 from model import SubjectError, build_model, parse_subject
 
@@ -46,6 +45,7 @@ class HeadPredictor:
         self.sample_rate_hz = float(sample_rate_hz)
         A, B = np.asarray(A, float), np.asarray(B, float).reshape(-1, 1)
         C, D = np.asarray(C, float).reshape(1, -1), np.asarray(D, float).reshape(1, 1)
+        import scipy.signal           # on first use: its import costs wbv's start-up about 1 s
         Ad, Bd, Cd, Dd, _ = scipy.signal.cont2discrete((A, B, C, D), 1.0 / self.sample_rate_hz,
                                                        method="foh")
         self.Ad, self.Bd = Ad, Bd[:, 0]

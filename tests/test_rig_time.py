@@ -211,3 +211,49 @@ def test_sweep_through_a_stalling_simulation_completes(tmp_path):
     assert "5/5 steps" in out.stdout
     assert out.stderr.strip() == ""
     assert "Bad data" not in out.stdout and "WARNING" not in out.stdout
+
+
+def test_rig_now_after_a_command_is_asked_afresh(sim):
+    """The rig's 'now' comes with each block's hold (one packet, read when needed), but after a
+    command went to the rig it is asked afresh: the engine's catch-up after a command must see
+    the rig's clock as of that command, never a value from before it."""
+    s, ann = sim(speed="max")
+    cfg = RigConfig.from_announcement(ann)
+    rig = open_rig(cfg, time=policy_for(cfg.sim_clock))
+    try:
+        acq = rig.acquisition
+        acq.start()
+        acq.read_block(100)
+        time.sleep(0.3)                          # the rig runs on to its hold meanwhile
+        rig.exciter.check()                      # a command
+        feet = s.nodes["feet"]
+        at_command = s.sample - feet.start_sample
+        assert rig.time.now_sample() >= at_command
+        blk = acq.read_block(100)                # the next block's 'now' (prefetched with its
+        now = rig.time.now_sample()              # hold) is within that block's hold
+        assert blk.first_sample + 100 - 1 <= acq.newest_sample()
+        assert 0 <= now <= blk.first_sample + 100 + 300
+    finally:
+        rig.close()
+
+
+def test_consumer_receives_without_a_thread_on_the_rig_clock(sim):
+    """On the rig's clock (back-pressure bounds the backlog) the acquisition receives in the
+    consumer's own calls; on wall time (hardware) a receive thread queues frames between them.
+    Both deliver the same complete stream."""
+    import threading
+    from daq.timing import WallTime
+    s, ann = sim(speed="max")
+    cfg = RigConfig.from_announcement(ann)
+    for policy in (policy_for(cfg.sim_clock), WallTime()):
+        rig = open_rig(cfg, time=policy)
+        try:
+            readers = [t for t in threading.enumerate() if t.name == "daq-can-reader"]
+            assert len(readers) == (0 if policy.consumer_paces else 1)
+            acq = rig.acquisition
+            acq.start()
+            for _ in range(10):
+                blk = acq.read_block(100)
+            assert blk.lost_samples == 0 and np.all(np.isfinite(blk.feet_m_s2))
+        finally:
+            rig.close()

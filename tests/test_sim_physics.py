@@ -115,3 +115,22 @@ def test_feet_acceleration_at_fixed_volts_follows_frequency_and_apparent_mass():
     heavy, light = subjects
     assert got[heavy, 5.5] < 0.8 * got[light, 5.5]   # 189 kg vs 101 kg apparent mass at 5.5 Hz
     assert abs(truth_of(heavy)["apparent_mass_kg"](5.5)) > 1.5 * abs(truth_of(light)["apparent_mass_kg"](5.5))
+
+
+def test_plant_discretisation_is_scipy_signals():
+    """The rig's plant builds its anti-alias filter and first-order-hold discretisation without
+    importing scipy.signal (its start-up): they equal scipy.signal's butter/tf2ss and
+    cont2discrete(method="foh")."""
+    import scipy.signal
+    from sim_hardware.plant import butter_lowpass_ss, discretise_foh
+    for order in (1, 2, 3, 4, 6):
+        wc = 2 * np.pi * 0.4 * 1000
+        for want, got in zip(scipy.signal.tf2ss(*scipy.signal.butter(order, wc, analog=True)),
+                             butter_lowpass_ss(order, wc)):
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=0)
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(7, 7)) - 4 * np.eye(7)
+    B, C, D = rng.normal(size=(7, 1)), rng.normal(size=(3, 7)), rng.normal(size=(3, 1))
+    want = scipy.signal.cont2discrete((A, B, C, D), 1e-3, method="foh")[:4]
+    for w, g in zip(want, discretise_foh(A, B, C, D, 1e-3)):
+        np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-15)
