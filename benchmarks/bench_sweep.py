@@ -5,6 +5,9 @@
 
 ``--beside``: run a second, identical sweep at the same time (the load of another session).
 Prints:
+* first, the headline in one line: ``HEADLINE standard --speed 50: 36.1x real time including
+  start-up (...); load average A -> B`` (the machine's 1-minute load before and after: figures
+  taken on a busy machine are pessimistic), then the CPU both processes used;
 * the achieved ratio: rig time / wall time of the command, against the speed asked, and what the
   session itself said ("the simulated rig reached Nx of the Mx asked");
 * motion against the plan: the session's motion time vs the plan's predicted motion;
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -64,9 +68,13 @@ def main() -> int:
             os.makedirs(os.path.join(tmp, "beside"))
             other = subprocess.Popen(command(os.path.join(tmp, "beside")), cwd=REPO, env=env,
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        load0 = os.getloadavg()[0]
+        cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.monotonic()
         proc = subprocess.run(command(tmp), cwd=REPO, capture_output=True, text=True, env=env)
         wall = time.monotonic() - t0
+        cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        load = (load0, os.getloadavg()[0])
         if other is not None:
             text, _ = other.communicate()
             lines = text.strip().splitlines()
@@ -79,6 +87,17 @@ def main() -> int:
         path = Path(lines[-1].split()[1])
         said = [ln for ln in lines if ln.startswith("the simulated rig ")]
         rec = read_recording(path)
+        rig_s = rec.end.rig_time_s
+        # the headline, one line: what the issue asks (rig time / wall time of the command,
+        # start-up included), with the machine's load (1-min average before and after)
+        print(f"HEADLINE {a.protocol} --speed {a.speed}{' beside another sweep' if a.beside else ''}: "
+              f"{rig_s / wall:.1f}x real time including start-up ({len(rec.steps)} steps, "
+              f"{rig_s:.1f} s rig time in {wall:.1f} s wall); load average {load[0]:.2f} -> {load[1]:.2f}")
+        if other is None:      # both processes of the command (the sweep and its simulated rig)
+            user = cpu1.ru_utime - cpu0.ru_utime
+            system = cpu1.ru_stime - cpu0.ru_stime
+            print(f"CPU of the command (sweep + simulated rig): {user:.1f} s user + {system:.1f} s "
+                  f"system = {1e3 * (user + system) / max(rig_s, 1e-9):.1f} ms per second of rig time")
         report(rec, a, wall, sim_subject, said[0] if said else "")
         noise = [ln for ln in (proc.stdout + proc.stderr).splitlines()
                  if "Bad data" in ln or "WARNING" in ln or ln.startswith("can.")]
