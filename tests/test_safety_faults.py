@@ -40,6 +40,8 @@ def inject_in_step2(name, params):
                 and len(eng.results) == 1):
             state["done"] = True
             state["t"] = sim.truth()["rig_time_s"]
+            # the nodes' sample index of the injection (the recording's index)
+            state["at_sample"] = sim.sample - sim.nodes["feet"].start_sample
             sim.inject(name, **params)
     return hook, state
 
@@ -52,7 +54,7 @@ def controller_state(rig, sim):
     return {"output_on": rig.exciter.output_on(), "actual_v": rig.exciter.actual_amplitude()}
 
 
-def check_recording(out, valid_feet: bool):
+def check_recording(out, valid_feet: bool, at_sample: int | None = None):
     rec = read_recording(out.path, load_raw=True)
     assert rec.status == "aborted"
     assert len(rec.steps) == 1 and rec.steps["index"][0] == 0
@@ -67,8 +69,10 @@ def check_recording(out, valid_feet: bool):
         start = fault.data["front_sample"] + int(0.5 * rec.sample_rate_hz)
         after = rec.feet_m_s2[idx >= start]
         # at the level just before the fault (a step that lands at once reaches it later
-        # than one that converged before its settle: the last 0.2 s before the fault)
-        before = rec.feet_m_s2[(idx >= start - 700) & (idx < start - 500)]
+        # than one that converged before its settle: the last 0.2 s before the fault was
+        # injected; the rig may run up to its hold beyond that before the loop sees it)
+        at = start - 500 if at_sample is None else at_sample
+        before = rec.feet_m_s2[(idx >= at - 200) & (idx < at)]
         assert after.size > 50, "the recording holds raw data after the stop"
         assert fit_amplitude(before, rec.sample_rate_hz, STEP2_HZ) > 0.9 * 2.942
         assert fit_amplitude(after, rec.sample_rate_hz, STEP2_HZ) < QUIET
@@ -84,7 +88,7 @@ def test_fault_aborts_with_drive_off(tmp_path, name, params, valid_feet):
     assert state["done"]
     assert out.ended.status == "aborted" and out.ended.steps_completed == 1
     assert out.after == {"output_on": False, "actual_v": 0.0}
-    rec, fault, abort = check_recording(out, valid_feet)
+    rec, fault, abort = check_recording(out, valid_feet, state["at_sample"])
     if name == "garbled":       # every reply garbled: OUTP? unreadable, the platform is watched
         assert abort.data["verified"] is False and 0 < abort.data["observed_off_s"] <= 0.5
     else:
