@@ -62,6 +62,19 @@ class NodeStream:
             self._check_stuck(d.raw.reshape(-1), stuck_samples)
         fr = F.unwrap_seq(d.seq, self.prev_frame)
         self.prev_frame = int(fr[-1])
+        f0, n = int(fr[0]), fr.size
+        if f0 > self.newest_frame and 3 * f0 >= base and int(fr[-1]) - f0 == n - 1 \
+                and (n == 1 or bool(np.all(np.diff(fr) == 1))):
+            # the usual case: consecutive frames after all placed ones, none late: the general
+            # placement below gives exactly this, with slices instead of sorting and indexing
+            i0 = 3 * f0 - base
+            self._ensure(i0 + 3 * n)
+            self.vals[i0:i0 + 3 * n] = d.raw.reshape(-1) * self.gain + self.offset
+            self.have[i0:i0 + 3 * n] = True
+            self.clip[i0:i0 + 3 * n] = np.repeat(d.clipping, 3)
+            self.counters["frames"] += n
+            self.newest_frame = int(fr[-1])
+            return len(items)
         uniq, first = np.unique(fr, return_index=True)
         self.counters["duplicate_frames"] += fr.size - uniq.size
         late = 3 * uniq + 2 < base

@@ -29,10 +29,11 @@ import urllib.parse
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, TextIO
+from typing import TYPE_CHECKING, Callable, TextIO
 
 from lab.processes import stop_process_group
-from sinks.rerun_view import RerunSink, blueprint, rr
+if TYPE_CHECKING:
+    from sinks.rerun_view import RerunSink
 
 try:                                    # the viewer binary shipped with rerun-sdk
     import rerun_cli
@@ -207,6 +208,8 @@ def open_view(req: ViewRequest, *, out: TextIO | None = None,
         for n in notes:
             print(n, file=out, flush=True)
         return View(None, None, notes=notes)
+    # imported only when there is something to show: importing rerun costs wbv ~0.4 s
+    from sinks.rerun_view import RerunSink, blueprint, rr
     if rr is None:
         notes.append("wbv: warning: rerun-sdk is not importable; no view (pip install -e .)")
         for n in notes:
