@@ -213,13 +213,18 @@ def test_sweep_through_a_stalling_simulation_completes(tmp_path):
     assert "Bad data" not in out.stdout and "WARNING" not in out.stdout
 
 
+def rig_on_its_clock(sim, speed="max"):
+    """(the SimRig, the drivers opened on its announcement, on its clock)."""
+    s, ann = sim(speed=speed)
+    cfg = RigConfig.from_announcement(ann)
+    return s, open_rig(cfg, time=policy_for(cfg.sim_clock))
+
+
 def test_rig_now_after_a_command_is_asked_afresh(sim):
     """The rig's 'now' comes with each block's hold (one packet, read when needed), but after a
     command went to the rig it is asked afresh: the engine's catch-up after a command must see
     the rig's clock as of that command, never a value from before it."""
-    s, ann = sim(speed="max")
-    cfg = RigConfig.from_announcement(ann)
-    rig = open_rig(cfg, time=policy_for(cfg.sim_clock))
+    s, rig = rig_on_its_clock(sim)
     try:
         acq = rig.acquisition
         acq.start()
