@@ -44,6 +44,7 @@ from lab.library_log import LibraryLogEvents
 from lab.inputs import SweepInputs, check_options, check_out_dir, read_inputs
 from lab.labdir import LabDay, lab_day, lab_folder
 from lab.ledger import Ledger, LedgerSink, SessionRow
+from lab.live_preview import live_preview
 from lab.operator import StdinOperator
 from lab.options import (EXIT_ABORTED, EXIT_COMPLETED, EXIT_INTERRUPTED, EXIT_USER_ERROR,
                          SweepInputError, SweepOptions)
@@ -279,7 +280,9 @@ def _run(opt, inp, cfg, speed, exposure_before, warning, out, err, sim, folder, 
                                 else max(2.0, 0.5 * wall_speed))
         operator = None if opt.yes else StdinOperator(out)
         model = inp.model
-        engine = SweepEngine(rig, inp.plan, sinks, protocol=inp.protocol,
+        # the live view gets each ~20 ms of a block as it is read (lab.live_preview)
+        engine_rig = live_preview(rig, view.sink, speed, options.block_s)
+        engine = SweepEngine(engine_rig, inp.plan, sinks, protocol=inp.protocol,
                              predict=lambda f: complex(model.transmissibility(f, to="H")),
                              loading=model.apparent_mass_kg,
                              started=started, options=options, operator=operator,

@@ -16,6 +16,8 @@ all on the duration timeline ``rig_time`` (seconds of rig time since sample 0 of
 ``/transmissibility/measured`` one row per completed step (see below)
 ``/phase/measured``            one row per completed step, degrees
 ``/transmissibility/predicted`` the model's |T| over the protocol's range (static)
+``/transmissibility/predicted_p05`` the 5th and 95th percentiles of the model's |T| at the
+``/transmissibility/predicted_p95`` plan's step frequencies (``model.band``; static)
 ``/phase/predicted``           the model's phase over the protocol's range, degrees (static)
 ``/events``                    text log: start, rests, pauses, level warnings, faults, the end
 ============================== ===============================================================
@@ -29,7 +31,20 @@ scrubbing the timeline replays how the curve grew; the row also carries the comp
 ``frequency_hz``, ``transmissibility`` and ``u_transmissibility`` (standard uncertainty) as
 extra components (``/phase/measured`` likewise with ``phase_deg``, ``u_phase_deg``). The
 predicted curve is static: a dense bar chart (240 frequencies) over the protocol's range. Rerun
-draws no error bars; ``wbv report`` does.
+draws no error bars; ``wbv report`` does. **The prediction band**: the plan's steps carry the 5-95 %
+band of |T| that the application layer computed (``lab.inputs.with_band``); it is drawn as two
+more bar charts, ``/transmissibility/predicted_p05`` (dark red) over ``_p95`` (light red), one bar
+per step frequency, ``BAND_WIDTH`` as wide as the measured bars so that those stay visible, in
+the same view (a plan without a band gives neither). The engine's ``outside_band`` event (a
+measured step outside the band; information, not a fault) is a line of ``/events``.
+
+**Live, sooner than a block.** The engine hands the sinks a block of 0.1 s; the oldest sample
+of a block has waited that long already. :meth:`RerunSink.preview` takes the samples of a block
+while it is being read (``lab.live_preview`` reads the engine's block in pieces of about 20 ms
+and shows each piece here first); the block's RawBlock then adds only its drive rows (samples
+already shown are not sent twice). Live sending is paced by wall time: what waits is sent when
+the last send is at least ``min_interval_s`` (10 ms) old, so a fast sweep sends a few blocks per
+call instead of one call per block. A replay gathers ``batch_samples`` instead.
 
 **Errors never reach the engine.** Every Rerun call is guarded: an exception becomes a message
 passed to ``on_error`` (the session turns it into an Event; a replay prints it), the failing batch
@@ -42,6 +57,8 @@ caller (:mod:`lab.view`); this module only logs.
 from __future__ import annotations
 
 import json
+import math
+import time
 from typing import Any, Callable
 
 import numpy as np
@@ -65,15 +82,21 @@ FEET_LEVEL, FEET_TARGET = "/feet/level_m_s2_peak", "/feet/target_m_s2_peak"
 DRIVE_V, DRIVE_HZ = "/drive/amplitude_v", "/drive/frequency_hz"
 T_MEAS, PHASE_MEAS = "/transmissibility/measured", "/phase/measured"
 T_PRED, PHASE_PRED = "/transmissibility/predicted", "/phase/predicted"
+T_P05, T_P95 = "/transmissibility/predicted_p05", "/transmissibility/predicted_p95"
 EVENTS = "/events"
 ENTITY_PATHS = (FEET, HEAD, HEAD_PRED, DRIVE_V, DRIVE_HZ, T_MEAS, PHASE_MEAS, T_PRED, PHASE_PRED,
-                EVENTS)
+                EVENTS, T_P05, T_P95)
+#: live: what waits is sent once the last send is this old (wall time, s)
+MIN_INTERVAL_S = 0.01
 PREDICTED_POINTS = 240
 MAX_ERRORS = 5
 FAULT_KINDS = ("fault", "abort", "error", "estop")
 WARN_KINDS = ("warning", "pause", "level")
 COLORS = {"measured": (31, 119, 180), "predicted": (255, 127, 14), "feet": (44, 160, 44),
-          "target": (120, 120, 120), "drive": (148, 103, 189)}
+          "target": (120, 120, 120), "drive": (148, 103, 189), "band_low": (120, 20, 20, 230),
+          "band_high": (214, 39, 40, 200)}
+#: the band's bars, as a fraction of the measured bars' width (narrower: both stay visible)
+BAND_WIDTH = 0.5
 
 
 def blueprint():
@@ -90,8 +113,8 @@ def blueprint():
                     rrb.TimeSeriesView(name="frequency (Hz)", origin=DRIVE_HZ)),
                 row_shares=[3, 2, 1.5]),
             rrb.Vertical(
-                rrb.BarChartView(name="|T| head/feet vs frequency (Hz)",
-                                 origin="/transmissibility"),
+                rrb.BarChartView(name="|T| head/feet vs frequency (Hz): measured, predicted, "
+                                      "5-95 % band", origin="/transmissibility"),
                 rrb.BarChartView(name="phase (deg) vs frequency (Hz)", origin="/phase"),
                 rrb.TextLogView(name="events", origin=EVENTS),
                 row_shares=[2, 2, 1.5]),
@@ -111,14 +134,17 @@ class RerunSink:
     ``on_error(message)``: called (at most ``MAX_ERRORS`` + 1 times) when a Rerun call fails.
     ``strict``: pass Rerun's strict mode to every call (tests: a malformed batch raises, and
     is reported through ``on_error`` like any other failure).
-    ``batch_samples``: None (live): every block is sent when it arrives; a number (replay, as
-    fast as possible): consecutive blocks are gathered and sent together once that many samples
-    are waiting, and before any other record (a Rerun call costs about 0.3 ms whatever its size).
+    ``batch_samples``: None (live): what waits is sent as soon as the last send is
+    ``min_interval_s`` of wall time (``clock``) old; a number (replay, as fast as possible):
+    consecutive blocks are gathered and sent together once that many samples are waiting. Either
+    way everything waiting is sent before any other record (a Rerun call costs about 0.3 ms
+    whatever its size).
     """
 
     def __init__(self, stream: Any, *, on_error: Callable[[str], None] | None = None,
                  strict: bool = False, send_blueprint: bool = True,
-                 batch_samples: int | None = None):
+                 batch_samples: int | None = None, min_interval_s: float = MIN_INTERVAL_S,
+                 clock: Callable[[], float] = time.monotonic):
         self.stream = stream
         self.on_error = on_error
         self.strict = bool(strict)
@@ -132,8 +158,13 @@ class RerunSink:
         self._rig_s = 0.0
         self._closed = False
         self.batch_samples = batch_samples
-        self._pending: list[tuple] = []            # (ns, feet, head, predicted, drive_v, hz)
+        self.min_interval_s = float(min_interval_s)
+        self.clock = clock
+        self._last_send = -math.inf                 # clock() of the last send
+        self._pending: list[tuple] = []            # (ns, feet, head, predicted) of samples
+        self._pending_drive: list[tuple] = []      # (ns of a block's first sample, V, Hz)
         self._pending_n = 0
+        self._shown_until = 0                      # samples before this index were previewed
         self._reporting = False
         if rr is None:
             self._fail(f"rerun-sdk not importable ({_IMPORT_ERROR}); no view")
@@ -146,7 +177,7 @@ class RerunSink:
             if isinstance(record, RawBlock):
                 self._block(record)
                 return
-            if self._pending:
+            if self._pending or self._pending_drive:
                 self._flush_blocks()
             if isinstance(record, StepResult):
                 self._step(record)
@@ -161,6 +192,22 @@ class RerunSink:
         except Exception as exc:  # noqa: BLE001 - a view must never stop a sweep
             self._fail(f"{type(record).__name__}: {type(exc).__name__}: {exc}")
 
+    def preview(self, block: Any) -> None:
+        """Samples of a block that the engine is still reading (``first_sample``,
+        ``sample_rate_hz``, ``feet_m_s2``, ``head_m_s2``; ``daq.Block`` or a RawBlock): shown now;
+        the RawBlock that later covers them adds only its drive rows. Never raises."""
+        if self.disabled or self._reporting:
+            return
+        try:
+            n = len(block.feet_m_s2)
+            first = int(block.first_sample)
+            if n == 0 or first + n <= self._shown_until:
+                return
+            self._samples(first, float(block.sample_rate_hz), block.feet_m_s2, block.head_m_s2)
+            self._maybe_flush()
+        except Exception as exc:  # noqa: BLE001 - a view must never stop a sweep
+            self._fail(f"preview: {type(exc).__name__}: {exc}")
+
     def close(self) -> None:
         if self._closed:
             return
@@ -168,7 +215,7 @@ class RerunSink:
         if self.stream is None or rr is None or self.disabled:
             return
         try:
-            if self._pending and not self.disabled:
+            if (self._pending or self._pending_drive) and not self.disabled:
                 self._flush_blocks()
             self.stream.flush()
         except Exception as exc:  # noqa: BLE001
@@ -204,6 +251,7 @@ class RerunSink:
     def _started(self, s: SessionStarted) -> None:
         self._fs = float(s.sample_rate_hz)
         self._steps = []
+        self._shown_until = 0
         try:
             self.stream.set_log_time_enabled(False)     # rig time only: replays are identical
         except Exception:  # noqa: BLE001 - older SDKs
@@ -236,6 +284,7 @@ class RerunSink:
                                          level="WARN" if model is None else "INFO"))
         if model is not None:
             self._predicted_curves(model, s.plan)
+        self._band(s.plan)
         self.stream.reset_time()
 
     def _predicted_curves(self, model: Any, plan: tuple) -> None:
@@ -252,33 +301,66 @@ class RerunSink:
                                           widths=width * f.size, color=COLORS["predicted"]),
                   static=True)
 
+    def _band(self, plan: tuple) -> None:
+        """The plan's 5-95 % band of |T| at its step frequencies (static), if it has one."""
+        band = sorted((float(p["frequency_hz"]), float(p["predicted_p05"]),
+                       float(p["predicted_p95"])) for p in plan
+                      if p.get("frequency_hz") and p.get("predicted_p05") is not None
+                      and p.get("predicted_p95") is not None)
+        if band:
+            fb, lo, hi = (np.array(c) for c in zip(*band))
+            w = [BAND_WIDTH * _bar_width(fb)] * fb.size
+            self._log(T_P95, rr.BarChart(hi, abscissa=fb, widths=w, color=COLORS["band_high"]),
+                      static=True)
+            self._log(T_P05, rr.BarChart(lo, abscissa=fb, widths=w, color=COLORS["band_low"]),
+                      static=True)
+
     def _block(self, b: RawBlock) -> None:
         n = len(b.feet_m_s2)
         if n == 0:
             return
-        fs = b.sample_rate_hz
-        idx = b.first_sample + np.arange(n, dtype=np.int64)
-        predicted = (self.predictor.process(b.first_sample, b.feet_m_s2)
-                     if self.predictor is not None else None)
-        self._pending.append((_ns(idx, fs), np.asarray(b.feet_m_s2, np.float64),
-                              np.asarray(b.head_m_s2, np.float64), predicted,
-                              float(b.drive_v_peak), float(b.frequency_hz)))
-        self._pending_n += n
-        self._rig_s = (b.first_sample + n) / fs
-        if self.batch_samples is None or self._pending_n >= self.batch_samples:
+        skip = min(max(self._shown_until - b.first_sample, 0), n)   # previewed already
+        if skip < n:
+            self._samples(b.first_sample + skip, b.sample_rate_hz, b.feet_m_s2[skip:],
+                          b.head_m_s2[skip:])
+        self._pending_drive.append((_ns(np.array([b.first_sample]), b.sample_rate_hz)[0],
+                                    float(b.drive_v_peak), float(b.frequency_hz)))
+        self._rig_s = max(self._rig_s, (b.first_sample + n) / b.sample_rate_hz)
+        self._maybe_flush()
+
+    def _samples(self, first: int, fs: float, feet: Any, head: Any) -> None:
+        """Queue samples ``first ...`` (the predicted head computed now: its state runs on)."""
+        feet = np.asarray(feet, np.float64)
+        idx = first + np.arange(feet.size, dtype=np.int64)
+        predicted = (self.predictor.process(first, feet) if self.predictor is not None
+                     else None)
+        self._pending.append((_ns(idx, fs), feet, np.asarray(head, np.float64), predicted))
+        self._pending_n += feet.size
+        self._shown_until = first + feet.size
+        self._rig_s = max(self._rig_s, self._shown_until / fs)
+
+    def _maybe_flush(self) -> None:
+        if self.batch_samples is None:
+            if self.clock() - self._last_send >= self.min_interval_s:
+                self._flush_blocks()
+        elif self._pending_n >= self.batch_samples:
             self._flush_blocks()
 
     def _flush_blocks(self) -> None:
-        """Send the waiting blocks: one send_columns per entity for all of them."""
+        """Send what waits: one send_columns per entity for all of it."""
         pend, self._pending, self._pending_n = self._pending, [], 0
-        ns = np.concatenate([p[0] for p in pend])
-        self._send(FEET, ns, np.concatenate([p[1] for p in pend]))
-        self._send(HEAD, ns, np.concatenate([p[2] for p in pend]))
-        if all(p[3] is not None for p in pend):
-            self._send(HEAD_PRED, ns, np.concatenate([p[3] for p in pend]))
-        starts = np.array([p[0][0] for p in pend])
-        self._send(DRIVE_V, starts, np.array([p[4] for p in pend]))
-        self._send(DRIVE_HZ, starts, np.array([p[5] for p in pend]))
+        drive, self._pending_drive = self._pending_drive, []
+        if pend:
+            ns = np.concatenate([p[0] for p in pend])
+            self._send(FEET, ns, np.concatenate([p[1] for p in pend]))
+            self._send(HEAD, ns, np.concatenate([p[2] for p in pend]))
+            if all(p[3] is not None for p in pend):
+                self._send(HEAD_PRED, ns, np.concatenate([p[3] for p in pend]))
+        if drive:
+            starts = np.array([d[0] for d in drive])
+            self._send(DRIVE_V, starts, np.array([d[1] for d in drive]))
+            self._send(DRIVE_HZ, starts, np.array([d[2] for d in drive]))
+        self._last_send = self.clock()
 
     def _step(self, r: StepResult) -> None:
         self._steps.append(r)

@@ -543,3 +543,77 @@ def test_report_draws_saved_fits_and_the_prediction_band(followed, tmp_path):
     assert any(ln.get_label().startswith("damping fit /fits/1") for ln in ax_t.get_lines())
     band = [c for c in ax_t.collections if c.get_label() == "5-95 % prediction band"]
     assert band
+
+
+# ---------------------------------------------------------------- the prediction band
+
+def static_bars(path: Path, entity: str) -> tuple[np.ndarray, np.ndarray]:
+    """(abscissa, values) of the static bar chart at ``entity`` of an .rrd."""
+    for ch in RrdReader(str(path)).stream():
+        if ch.entity_path == entity and ch.is_static:
+            b = ch.to_record_batch()
+            if "BarChart:values" in b.schema.names:
+                return (np.asarray(b.column("BarChart:abscissa").to_pylist()[-1][0]["buffer"]),
+                        np.asarray(b.column("BarChart:values").to_pylist()[-1][0]["buffer"]))
+    raise AssertionError(f"no static bar chart at {entity}")
+
+
+@pytest.mark.parametrize("which", ["live", "rrd"])
+def test_band_rows_bracket_the_predicted_curve(followed, replayed, which):
+    """A real sweep's plan carries the model's 5-95 % band (lab.inputs.with_band): the live
+    file and the replay draw it at /transmissibility/predicted_p05 and _p95, one bar per step
+    frequency, bracketing the prediction there."""
+    rrd = followed["live"] if which == "live" else replayed["rrd"]
+    rec = read_recording(followed["h5"])
+    plan = sorted(rec.plan, key=lambda p: p["frequency_hz"])
+    f_lo, lo = static_bars(rrd, RV.T_P05)
+    f_hi, hi = static_bars(rrd, RV.T_P95)
+    want_f = np.array([p["frequency_hz"] for p in plan])
+    np.testing.assert_array_equal(f_lo, want_f)
+    np.testing.assert_array_equal(f_hi, want_f)
+    np.testing.assert_array_equal(lo, [p["predicted_p05"] for p in plan])
+    np.testing.assert_array_equal(hi, [p["predicted_p95"] for p in plan])
+    nominal = np.array([p["predicted_transmissibility"] for p in plan])
+    assert np.all(lo <= nominal) and np.all(nominal <= hi) and np.all(hi - lo > 0.01 * nominal)
+    # the drawn predicted curve (240 frequencies) runs between the band's rows as well
+    f_pred, t_pred = static_bars(rrd, RV.T_PRED)
+    t_at = np.interp(want_f, f_pred, t_pred)
+    assert np.all(lo <= t_at * 1.01) and np.all(t_at <= hi * 1.01), (lo, t_at, hi)
+    # and the band sits in the blueprint's |T| view (origin /transmissibility)
+    assert RV.T_P05.startswith("/transmissibility/") and RV.T_P95 in RV.ENTITY_PATHS
+
+
+def test_a_step_outside_the_band_is_an_event_in_the_view(tmp_path):
+    """The engine's outside_band event (information) reaches /events and the recording."""
+    from protocols.engine import SweepEngine
+    from protocols.plan import make_plan
+    from protocols.spec import load_protocol
+    from sinks.hdf5 import HDF5Sink
+    from support.engine_fakes import FakeRig, default_t
+    import dataclasses
+    p = load_protocol("quick")
+    plan = list(make_plan(p))
+    plan = [dataclasses.replace(s, predicted_p05=0.5 * abs(default_t(s.frequency_hz)),
+                                predicted_p95=1.5 * abs(default_t(s.frequency_hz)))
+            for s in plan]
+    plan[2] = dataclasses.replace(plan[2], predicted_p05=20.0, predicted_p95=21.0)  # far off
+    st = R.SessionStarted("s1", p.name, "2026-01-01T00:00:00Z", "0", 1000.0, "", "", "",
+                          {}, tuple(s.to_dict() for s in plan))
+    view = open_view(ViewRequest(rrd=tmp_path / "band.rrd"), strict=True)
+    errors: list[str] = []
+    view.sink.on_error = errors.append
+    end = SweepEngine(FakeRig(), plan, [HDF5Sink(tmp_path / "r.h5"), view.sink], protocol=p,
+                      predict=default_t, started=st).run()
+    view.close()
+    assert end.status == "completed" and errors == []
+    rec = read_recording(tmp_path / "r.h5")
+    outside = [e for e in rec.events if e.kind == "outside_band"]
+    assert len(outside) == 1 and outside[0].message.startswith("step 3: |T|")
+    got = read_rrd(tmp_path / "band.rrd")
+    texts = [v[0] for v in got[RV.EVENTS]["cols"]["TextLog:text"]]
+    lines = [t for t in texts if t.startswith("outside_band: ")]
+    assert lines == [f"outside_band: {outside[0].message}"]
+    i = texts.index(lines[0])
+    assert got[RV.EVENTS]["t_ns"][i] == round(outside[0].rig_time_s * 1e9)
+    f_lo, lo = static_bars(tmp_path / "band.rrd", RV.T_P05)
+    assert lo[list(f_lo).index(plan[2].frequency_hz)] == 20.0
