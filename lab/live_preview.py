@@ -13,7 +13,9 @@ engine's block of ``n`` samples as consecutive reads of ``piece`` samples, hands
 and returns to the engine the one block they make: the same samples, the same counts of lost
 samples, the same clipping flag, the same timeouts (each read waits at most ``timeout_s``
 without a frame, as the whole block did). The engine, its checks and the recording see exactly
-what they saw before, at the same moments.
+what they saw before; the block comes no later (the view's Rerun calls, made per block in the
+engine's loop before, now happen while the rest of the block is awaited, except the last
+piece's, and the block's own record only queues its drive rows).
 
 It pays only where a block takes long in wall time: :func:`live_preview` puts it in when a live
 view is open and a piece of ``PREVIEW_WALL_S`` (20 ms of wall time) is shorter than the engine's
