@@ -118,7 +118,7 @@ class BodyModel:
             return relative_response_direct(self.mass_kg, self.stiffness_N_per_m,
                                             self.damping_N_s_per_m, f)
         T = impedance.response(self.frf_coefficients, f)
-        return T.reshape(f.shape + (len(self.free_names),))
+        return T if f.ndim == 1 else T.reshape(f.shape + (len(self.free_names),))
 
     @functools.cached_property
     def frf_coefficients(self) -> np.ndarray:

@@ -252,28 +252,34 @@ def _block(coef, powers) -> np.ndarray:
     Arrays are node first, (node, ..., F): every step below is one numpy operation on a slice
     of three nodes (one level of the tree) for all subjects and frequencies at once."""
     A = coef @ powers                               # (27, ..., F): k* and Z at every s
-    k, Z = A[:_N + 1], A[_N + 1:]                   # k* (14 springs), Z (13 masses), tree order
+    # k*: the springs, Z: the masses, tree order. Views are bound once and updated in place
+    # (``z -= x`` on a bound view saves the write-back that ``Z[a:b] -= x`` makes).
+    k, Z = A[:_N + 1], A[_N + 1:]
     g = k[12:14]                                    # the platform links' push on RLL, LLL
-    q4 = k[9:12] / Z[10:13]                         # H, RLA, LLA onto N, RUA, LUA
-    Z[7:10] -= q4 * k[9:12]
-    q3 = k[6:9] / Z[7:10]                           # N, RUA, LUA onto UT
-    p3 = q3 * k[6:9]
-    Z[4] -= p3[0] + p3[1] + p3[2]
-    q2 = k[3:6] / Z[4:7]                            # UT, RLL, LLL onto CT, RUL, LUL
-    Z[1:4] -= q2 * k[3:6]
+    k4, z3 = k[9:12], Z[7:10]                       # H, RLA, LLA onto N, RUA, LUA
+    q4 = k4 / Z[10:13]
+    z3 -= q4 * k4
+    k3, z_ut = k[6:9], Z[4]                         # N, RUA, LUA onto UT
+    q3 = k3 / z3
+    z_ut -= (q3 * k3).sum(axis=0)
+    k2, z1 = k[3:6], Z[1:4]                         # UT, RLL, LLL onto CT, RUL, LUL
+    q2 = k2 / Z[4:7]
+    z1 -= q2 * k2
     r2 = g / Z[5:7]                                 # b / Z of RLL, LLL
     b1 = q2[1:3] * g                                # the push passed on to RUL, LUL
-    q1 = k[0:3] / Z[1:4]                            # CT, RUL, LUL onto LT
-    p1 = q1 * k[0:3]
-    Z[0] -= p1[0] + p1[1] + p1[2]
-    r1 = b1 / Z[2:4]
+    k1, z0 = k[0:3], Z[0]                           # CT, RUL, LUL onto LT
+    q1 = k1 / z1
+    z0 -= (q1 * k1).sum(axis=0)
+    r1 = b1 / z1[1:3]
     T = np.empty(Z.shape, complex)                  # back, root first: T = q T_parent + b / Z
-    p1 = q1[1:3] * b1
-    np.divide(p1[0] + p1[1], Z[0], out=T[0])
-    np.multiply(q1, T[0], out=T[1:4])
-    T[2:4] += r1
-    np.multiply(q2, T[1:4], out=T[4:7])
-    T[5:7] += r2
-    np.multiply(q3, T[4], out=T[7:10])
-    np.multiply(q4, T[7:10], out=T[10:13])
-    return T[TREE.unorder].transpose(tuple(range(1, T.ndim)) + (0,))
+    t0, t1, t2 = T[0], T[1:4], T[4:7]               # (outputs given by position: faster)
+    np.divide((q1[1:3] * b1).sum(axis=0), z0, t0)
+    np.multiply(q1, t0, t1)
+    t1[1:3] += r1
+    np.multiply(q2, t1, t2)
+    t2[1:3] += r2
+    t3 = T[7:10]
+    np.multiply(q3, T[4], t3)
+    np.multiply(q4, t3, T[10:13])
+    out = T.take(TREE.unorder, 0)                   # FREE_NAMES order, node first
+    return out.T if out.ndim == 2 else out.transpose(tuple(range(1, out.ndim)) + (0,))
