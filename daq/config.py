@@ -20,7 +20,9 @@ from tomlfields import FieldError, Spec, Table, loads, names, read_text, spec
 
 ROLES = ("feet", "head")
 #: the keys of the simulated rig's announcement that RigConfig.from_announcement reads
-ANNOUNCEMENT_KEYS = ("serial_port", "can", "dbc", "nodes", "limits", "identity", "clock")
+ANNOUNCEMENT_KEYS = ("serial_port", "serial_url", "enable_line", "can", "dbc", "nodes", "limits",
+                     "identity", "clock")
+ENABLE_LINES = ("rts", "dtr", "none")    # exciter.enable_line (the drive-enable line)
 _CAN_INTERFACES = None  # filled lazily from python-can
 
 
@@ -37,6 +39,12 @@ class ExciterConfig:
     slew_v_per_s: float = spec(P.DEFAULT_SLEW_V_PER_S, ge=P.SLEW_MIN_V_PER_S, le=P.SLEW_MAX_V_PER_S)
     # controller watchdog set at open, s (0 off, else WDOG_MIN_S..WDOG_MAX_S)
     watchdog_s: float = spec(P.DEFAULT_WDOG_S, ge=0.0, le=P.WDOG_MAX_S)
+    # the modem-control line of the port wired to the amplifier's inhibit input: "rts", "dtr",
+    # or "none" (no second stop path); docs/hardware.md, "Drive-enable line"
+    enable_line: str = "none"
+    # "high": the line asserted enables the drive, de-asserted (also: port closed, process
+    # dead, cable unplugged) inhibits it. The only polarity accepted: the other is not fail-safe.
+    enable_polarity: str = "high"
 
 
 @dataclass(frozen=True)
@@ -96,8 +104,8 @@ class RigConfig:
 
     @classmethod
     def from_announcement(cls, ann: dict) -> "RigConfig":
-        """The simulated rig's announcement (``serial_port``, ``can``, ``dbc``, ``nodes``,
-        ``limits``, ``identity``) as a RigConfig; extra CAN keys pass through to python-can."""
+        """The simulated rig's announcement (``serial_port``, ``serial_url``, ``enable_line``,
+        ``can``, ``dbc``, ``nodes``, ``limits``, ``identity``, ``clock``) as a RigConfig; extra CAN keys pass through to python-can."""
         origin = "sim-rig announcement"
         if not isinstance(ann, dict):
             raise RigConfigError(origin, "", "must be a JSON object")
@@ -112,7 +120,12 @@ class RigConfig:
                            "sample_rate_hz": _integral(n.raw("sample_rate_hz"))}
             if n.has("status_message"):
                 nodes[role]["status_message"] = n.data["status_message"]
-        data = {"name": "simulated rig", "exciter": {"url": f.value("serial_port", str)},
+        # a rig whose amplifier inhibit is wired to a modem line is reached over RFC 2217
+        # (serial_url), which carries the line; else through the pseudo-terminal (serial_port)
+        line = f.value("enable_line", str) if "enable_line" in ann else "none"
+        exciter = {"url": f.value("serial_url", str) if line != "none" else f.value("serial_port", str),
+                   "enable_line": line}
+        data = {"name": "simulated rig", "exciter": exciter,
                 "can": dict(f.table("can").data), "nodes": nodes, "limits": f.table("limits").data}
         if "dbc" in ann:
             data["dbc"] = f.value("dbc", str)
@@ -161,6 +174,13 @@ def _build(f: Table, source: str, base_dir: Path | None, source_path: str = "") 
         raise ex.err("watchdog_s", f"must be 0 (off) or >= {P.WDOG_MIN_S:g} (got {exciter.watchdog_s:g})")
     if not exciter.url:
         raise ex.err("url", "must not be empty")
+    if exciter.enable_line not in ENABLE_LINES:
+        raise ex.err("enable_line", f"must be one of {', '.join(map(repr, ENABLE_LINES))} "
+                     f"(got {exciter.enable_line!r})")
+    if exciter.enable_polarity != "high":
+        raise ex.err("enable_polarity", f"must be 'high' (got {exciter.enable_polarity!r}): the line "
+                     "asserted enables the drive, so that a closed port, a dead process or an unplugged "
+                     "cable (line de-asserted) inhibits it")
     can_kwargs = _can(f.table("can"))
     nodes_f = f.table("nodes", allowed=ROLES)
     nodes = {role: _node(nodes_f.table(role, allowed=names(NodeConfig))) for role in ROLES}

@@ -10,6 +10,17 @@ A reply that does not parse -> :class:`ProtocolError`. Units: Hz, V peak, V/s, s
 
 Reply timeouts are measured by the controller's :class:`daq.timing.TimePolicy` (``time``): wall
 time on real hardware (the default), rig time on the simulated rig (see :mod:`daq.timing`).
+
+The drive-enable line (docs/hardware.md, "Drive-enable line"): where the transport has one (a
+modem-control line of the serial port wired to the amplifier's inhibit input,
+:meth:`ExciterController._set_enable`), it is a second stop path independent of the serial
+protocol. It is asserted only in :meth:`ExciterController.output` ``(True)``, just before
+``OUTP ON`` (the engine calls it once every limit has been checked), and dropped on every ending
+path: at once in :meth:`abort` when the serial link is in doubt (a request timed out or failed)
+or when ``ABOR`` is not acknowledged; once the controller reports its output off (``OUTP?``,
+``STAT?``: the ramp-down is done); when ``OUTP ON`` fails; and in :meth:`close`. While the
+controller answers, a stop therefore keeps its ramp (``ABOR``: 50 V/s); when it does not, the
+line cuts the drive at once.
 """
 from __future__ import annotations
 
@@ -98,6 +109,7 @@ class ExciterController(abc.ABC):
         self._closed = False
         self._desynced = False      # a request timed out: replies may be out of step
         self._identity = ""         # the *IDN? reply, once identify() has seen it
+        self.enable_asserted = False   # the drive-enable line (if the transport has one)
 
     # --- transport primitives -------------------------------------------------------------
     @abc.abstractmethod
@@ -115,6 +127,37 @@ class ExciterController(abc.ABC):
 
     def _close(self) -> None:
         """Release the transport."""
+
+    #: the drive-enable line's name ("rts", "dtr"), or "none" where the transport has none
+    enable_line = "none"
+
+    def _set_enable(self, on: bool) -> None:
+        """Set the drive-enable line (True: the amplifier may drive). Raise DaqError when the
+        line cannot be set. Transports without a line (``enable_line == "none"``) do nothing."""
+
+    # --- the drive-enable line ---------------------------------------------------------------
+    def _enable(self) -> None:
+        """Assert the drive-enable line (the drive is about to start); raises if it cannot."""
+        if self.enable_line != "none":
+            self._set_enable(True)
+            self.enable_asserted = True
+
+    def drop_enable(self) -> None:
+        """De-assert the drive-enable line: the amplifier is inhibited at once, whatever the
+        controller does. Never raises (it is called on ending paths); idempotent."""
+        if self.enable_line == "none":
+            return
+        try:
+            self._set_enable(False)
+        except Exception:  # noqa: BLE001 - a stop path: the port may be the fault
+            pass
+        self.enable_asserted = False
+
+    def _output_seen(self, on: bool) -> None:
+        """The controller reported its output state: once it is off (ramp-down done), the
+        enable line drops too."""
+        if not on and self.enable_asserted:
+            self.drop_enable()
 
     # --- requests -------------------------------------------------------------------------
     def request(self, line: str, *, resync: bool = True) -> str:
@@ -253,16 +296,31 @@ class ExciterController(abc.ABC):
         return self._number("SYST:WDOG?")
 
     def output(self, on: bool) -> None:
-        """``OUTP ON`` (ramp to target) / ``OUTP OFF`` (ramp to 0, then off)."""
-        self.command("OUTP", bool(on))
+        """``OUTP ON`` (ramp to target) / ``OUTP OFF`` (ramp to 0, then off). ``OUTP ON``
+        asserts the drive-enable line first (raising, before anything moves, if it cannot);
+        if ``OUTP ON`` fails, the line drops again. ``OUTP OFF`` leaves the line for the
+        ramp-down: it drops once the controller reports the output off."""
+        if not on:
+            self.command("OUTP", False)
+            return
+        self._enable()
+        try:
+            self.command("OUTP", True)
+        except BaseException:
+            self.drop_enable()
+            raise
 
     def output_on(self) -> bool:
-        return self._query_parsed("OUTP?", P.parse_onoff, "0 or 1")
+        on = self._query_parsed("OUTP?", P.parse_onoff, "0 or 1")
+        self._output_seen(bool(on))
+        return on
 
     def status(self) -> ExciterStatus:
         """``STAT?`` decoded (does not raise on trips; see :meth:`check`)."""
         bits = self._query_parsed("STAT?", P.parse_status, "a status integer")
-        return ExciterStatus.from_bits(int(bits))
+        st = ExciterStatus.from_bits(int(bits))
+        self._output_seen(st.output_on)
+        return st
 
     def check(self) -> ExciterStatus:
         """``STAT?``; raises DeviceFault when it shows E-stop, over-travel or a watchdog trip."""
@@ -283,13 +341,16 @@ class ExciterController(abc.ABC):
         raise ProtocolError(self.name, f"error queue not empty after {P.ERROR_QUEUE_DEPTH + 1} reads")
 
     def abort(self) -> None:
-        """``ABOR``: ramp to 0 at the abort slew and output off, at once.
+        """``ABOR``: ramp to 0 at the abort slew and output off, at once. The drive-enable line
+        drops first when the serial link is in doubt, else as soon as an attempt fails.
 
         Tries hard: on a failed attempt the input is discarded and ``ABOR`` is sent again; if
         that fails too, ``OUTP OFF`` is tried as a last resort. Unless an ``ABOR`` was
         acknowledged, raises the first failure (a DaqError) after trying everything.
         """
         first: DaqError | None = None
+        if self._desynced:               # the serial link is in doubt: cut the drive now
+            self.drop_enable()
         with self._lock:
             for attempt in ("ABOR", "ABOR", "OUTP OFF"):
                 try:
@@ -300,6 +361,7 @@ class ExciterController(abc.ABC):
                         return
                 except DaqError as exc:
                     first = first or exc
+                    self.drop_enable()   # not acknowledged: the line stops the drive
                     try:
                         self._discard_input()
                     except DaqError:
@@ -307,10 +369,12 @@ class ExciterController(abc.ABC):
         raise DeviceTimeout(self.name, f"ABOR not acknowledged after 2 tries and OUTP OFF: {first}") from first
 
     def close(self) -> None:
-        """Release the connection (idempotent). Does not change the output: call abort() first."""
+        """Release the connection (idempotent); the drive-enable line drops first. Does not
+        send anything to the controller: call abort() first."""
         with self._lock:
             if not self._closed:
                 self._closed = True
+                self.drop_enable()
                 self._close()
 
     def __enter__(self) -> "ExciterController":

@@ -47,7 +47,9 @@ def open_rig(config: RigConfig, *, apply_settings: bool = True, time: TimePolicy
     ex_cfg = config.exciter
     time = time or WallTime()
     try:
-        exciter = open_exciter(ex_cfg.url, backend=ex_cfg.backend, timeout_s=ex_cfg.timeout_s, time=time)
+        line = {"enable_line": ex_cfg.enable_line} if ex_cfg.enable_line != "none" else {}
+        exciter = open_exciter(ex_cfg.url, backend=ex_cfg.backend, timeout_s=ex_cfg.timeout_s, time=time,
+                               **line)
     except BaseException:
         time.close()
         raise

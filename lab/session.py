@@ -66,6 +66,16 @@ __all__ = ["run_sweep", "SweepOptions", "SweepInputError", "EXIT_COMPLETED", "EX
            "EXIT_ABORTED", "EXIT_INTERRUPTED"]
 
 
+NO_ENABLE_LINE = ("no drive-enable line (rig file: exciter.enable_line = \"none\"): the serial "
+                  "protocol and the controller's watchdog are the only stops; a second, independent "
+                  "stop path needs a modem line wired to the amplifier's inhibit input "
+                  "(docs/hardware.md, \"Drive-enable line\")")
+
+#: the simulated rig of a sweep has its amplifier's inhibit input wired to this line of the
+#: controller's serial port (served over RFC 2217; docs/hardware.md, "Drive-enable line")
+SIM_ENABLE_LINE = "rts"
+
+
 def run_sweep(opt: SweepOptions, out: TextIO | None = None, err: TextIO | None = None) -> int:
     """Run one sweep session; returns the exit status (see module doc). User errors raise
     (``user_error`` exceptions) before anything moved and before any file exists."""
@@ -125,7 +135,8 @@ def _session(opt: SweepOptions, out: TextIO, err: TextIO, signals: SweepSignals)
 
 def _start_sim_rig(opt: SweepOptions, inp: SweepInputs, speed: float,
                    temps: list[str]) -> SimRigProcess:
-    args = ["--speed", "max" if math.isinf(speed) else f"{speed:g}", "--seed", str(opt.seed)]
+    args = ["--speed", "max" if math.isinf(speed) else f"{speed:g}", "--seed", str(opt.seed),
+            "--enable-line", SIM_ENABLE_LINE]
     sim_subject_path = inp.sim_subject_path
     if sim_subject_path is None and inp.sim_subject_text is not None:
         sim_subject_path = _temp_toml(inp.sim_subject_text, temps)
@@ -289,6 +300,8 @@ def _run(opt, inp, cfg, speed, exposure_before, warning, out, err, sim, folder, 
                              exposure_before=exposure_before)
         if warning:
             engine.startup_warnings.append(f"exposure: {warning}")
+        if rig.exciter.enable_line == "none":
+            engine.startup_warnings.append(NO_ENABLE_LINE)
         running["engine"] = engine
         try:
             signals.attach(engine)       # a stop signalled before raises here: no file yet

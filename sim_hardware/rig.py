@@ -9,6 +9,12 @@ and not while a serial request waits for its answer (when the machine cannot kee
 runs slower; it never skips). Per block: controller (watchdog, ramp, phase) → amplifier nonlinearity →
 linear plant (one discrete system, :mod:`sim_hardware.plant`) → over-travel check; per batch of
 blocks: sensors → frames → bus.
+
+The controller's serial port is also served over RFC 2217 on 127.0.0.1
+(:mod:`sim_hardware.rfc2217_port`), which carries its modem-control lines. With
+``enable_line`` "rts" or "dtr" that line is wired to the amplifier's inhibit input: while it is
+not asserted (also while no client has the port open) the amplifier's output is zero from the
+next block on, whatever the controller does (docs/sim-rig.md, "Drive-enable line").
 """
 from __future__ import annotations
 
@@ -27,6 +33,7 @@ from sim_hardware.controller import SimulatedExciterController
 from sim_hardware.faults import FAULTS, FaultSpec, make_fault, parse_fault
 from sim_hardware.nodes import Node, decode_node_cmd
 from sim_hardware.params import RigParams
+from sim_hardware.rfc2217_port import Rfc2217Port
 from sim_hardware.plant import OUT_DISP, OUT_FEET, OUT_HEAD, BlockStepper, build_continuous
 from sim_hardware.sensors import SensorChain
 from sim_hardware.serial_device import PtySerialDevice
@@ -41,6 +48,7 @@ MAX_BATCH_BLOCKS = 40       # blocks computed per wake-up at most
 MIN_WAKE_S = 0.004          # wall time between wake-ups at least (batches blocks at high speed)
 FREE_MAX_SPEED = 1000.0     # --speed max while no consumer holds the clock (nodes idle)
 CAN_TRANSPORTS = ("socketcand", "slcan")
+ENABLE_LINES = ("rts", "dtr", "none")   # the modem line wired to the amplifier's inhibit input
 
 
 class SimRigError(ValueError):
@@ -78,7 +86,8 @@ class SimRig:
 
     def __init__(self, subject=None, speed: float = 1.0, seed: int = 0, faults=(),
                  sample_rate_hz: int = 1000, variant: int = 3, snr_db: float = 40.0,
-                 params: RigParams | None = None, can_transport: str = "socketcand"):
+                 params: RigParams | None = None, can_transport: str = "socketcand",
+                 enable_line: str = "none"):
         speed = parse_speed(speed)
         if isinstance(sample_rate_hz, bool) or not isinstance(sample_rate_hz, int) \
                 or not 100 <= sample_rate_hz <= 10000:
@@ -88,6 +97,12 @@ class SimRig:
         if can_transport not in CAN_TRANSPORTS:
             raise SimRigError(f"can_transport: must be one of {', '.join(CAN_TRANSPORTS)} (got {can_transport!r})")
         self.can_transport = can_transport
+        if enable_line not in ENABLE_LINES:
+            raise SimRigError(f"enable_line: must be one of {', '.join(ENABLE_LINES)} (got {enable_line!r})")
+        self.enable_line = enable_line
+        self._lines = {"rts": False, "dtr": False}   # the port's modem lines (RFC 2217 client)
+        self.inhibit_onsets = 0                      # times the inhibit cut a live drive
+        self.inhibit_sample = -1                     # rig sample of the last such cut
         model.check_variant(variant, "variant", SimRigError)
         self.params = params or RigParams()
         self.speed = float(speed)
@@ -125,6 +140,7 @@ class SimRig:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._serial: PtySerialDevice | None = None
+        self._rfc2217: Rfc2217Port | None = None
         self._can: SocketcandServer | SlcanDevice | None = None
         self._clock: ClockService | None = None
         self._wake = threading.Event()
@@ -140,7 +156,9 @@ class SimRig:
                                        self._garbage)
         self._can = (SocketcandServer if self.can_transport == "socketcand" else SlcanDevice)(self._can_frame)
         self._clock = ClockService(self._clock_now, self._wake.set)
+        self._rfc2217 = Rfc2217Port(self._serial.path, self._modem_lines)
         self._serial.start()
+        self._rfc2217.start()
         self._can.start()
         self._clock.start()
         self._thread = threading.Thread(target=self._run, name="sim-rig-clock", daemon=True)
@@ -148,6 +166,8 @@ class SimRig:
         p = self.params
         self.announcement = {
             "serial_port": self._serial.path,
+            "serial_url": self._rfc2217.url,
+            "enable_line": self.enable_line,
             "can": self._can.bus_kwargs(),
             "dbc": str(F.DEFAULT_DBC),
             "nodes": {n: {"message": NODE_MESSAGES[n], "sample_rate_hz": self.fs,
@@ -172,6 +192,9 @@ class SimRig:
         if self._can is not None:
             self._can.stop()
             self._can = None
+        if self._rfc2217 is not None:
+            self._rfc2217.stop()
+            self._rfc2217 = None
         if self._serial is not None:
             self._serial.stop()
             self._serial = None
@@ -242,6 +265,10 @@ class SimRig:
             "active_faults": {k: dict(v) for k, v in self.active.items()},
             "frames_sent": {n: nd.frames_sent for n, nd in self.nodes.items()},
             "can_dropped_bytes": self._can.dropped_bytes if self._can else 0,
+            "modem_lines": dict(self._lines),
+            "drive_inhibited": self._inhibited(),
+            "inhibit_onsets": self.inhibit_onsets,
+            "inhibit_sample": self.inhibit_sample,
         }
 
     # -- faults ---------------------------------------------------------------------------------
@@ -262,6 +289,18 @@ class SimRig:
             self.nodes[prm["node"]].stopped_fault = True
 
     # -- serial side ----------------------------------------------------------------------------
+    def _modem_lines(self, rts: bool, dtr: bool) -> None:
+        with self._lock:
+            was = self._inhibited()
+            self._lines = {"rts": bool(rts), "dtr": bool(dtr)}
+            if self._inhibited() and not was and self.controller.actual_v > 0:
+                self.inhibit_onsets += 1
+                self.inhibit_sample = self.sample     # the amplifier output is 0 from here on
+
+    def _inhibited(self) -> bool:
+        """The amplifier's inhibit input is active: its line is wired and not asserted."""
+        return self.enable_line != "none" and not self._lines[self.enable_line]
+
     def _serial_line(self, line: str) -> str:
         with self._lock:
             return self.controller.handle_line(line, self.rig_time_s)
@@ -322,8 +361,9 @@ class SimRig:
         rate = min(self.speed, FREE_MAX_SPEED) * self.fs    # rig samples per wall second
         wall0, s0 = time.monotonic(), self.sample
         while not self._stop.is_set():
-            serial = self._serial
-            if serial is not None and serial.pending():     # a request is being answered
+            serial, rfc = self._serial, self._rfc2217
+            if (serial is not None and serial.pending()) or (rfc is not None and rfc.pending()):
+                # a request is being answered
                 self._stop.wait(0.0002)
                 continue
             limit = self._limit()
@@ -388,6 +428,8 @@ class SimRig:
             with self._lock:
                 ctrl.check_watchdog((first + b * BLOCK) / self.fs)
                 v = ctrl.drive(BLOCK)
+                if self._inhibited():
+                    v = None                 # the amplifier is inhibited: no output at all
             if v is None:
                 i = zero
             else:        # amplifier: distortion, then saturation, then transconductance

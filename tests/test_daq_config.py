@@ -16,6 +16,7 @@ EXAMPLE = Path(__file__).resolve().parents[1] / "daq" / "rig.example.toml"
 def test_example_file_loads_with_every_field():
     cfg = load_rig_config(EXAMPLE)
     assert cfg.exciter.url == "/dev/ttyUSB0" and cfg.exciter.timeout_s == 0.5
+    assert (cfg.exciter.enable_line, cfg.exciter.enable_polarity) == ("rts", "high")
     assert cfg.can == {"interface": "slcan", "channel": "/dev/ttyACM0", "bitrate": 1000000}
     assert cfg.nodes["head"].sensitivity_correction == 1.013 and cfg.nodes["head"].node_id == 2
     assert cfg.nodes["feet"].calibration_date == "2026-03-02"

@@ -11,8 +11,9 @@ from wbvcli.errors import UserInputError
 
 def add_parser(sub):
     p = sub.add_parser("sim-rig", help="run the simulated rig (pty serial + socketcand CAN)",
-                       description="Run the simulated rig. Prints one JSON line (serial_port, can, "
-                       "dbc, nodes, limits, identity, clock) and runs until terminated.")
+                       description="Run the simulated rig. Prints one JSON line (serial_port, "
+                       "serial_url, enable_line, can, dbc, nodes, limits, identity, clock) and runs "
+                       "until terminated.")
     p.add_argument("--subject", default=None, help="subject file or shipped id (default us-50th-male)")
     p.add_argument("--speed", default="1", metavar="N|max",
                    help="rig time per wall time (default 1); max: as fast as the host consumes the data")
@@ -27,6 +28,11 @@ def add_parser(sub):
     p.add_argument("--can", choices=("socketcand", "slcan"), default="socketcand", dest="can_transport",
                    help="CAN transport: socketcand on 127.0.0.1 (default, fast) or an slcan adapter "
                    "on a pty (python-can's slcan client manages about 4x real time)")
+    p.add_argument("--enable-line", choices=("rts", "dtr", "none"), default="none",
+                   dest="enable_line",
+                   help="the serial port's modem line wired to the amplifier's inhibit input "
+                   "(served with the port over RFC 2217, announced as serial_url): while it is not "
+                   "asserted the amplifier gives no output (default none: not wired)")
     p.set_defaults(func=run)
     return p
 
@@ -52,7 +58,7 @@ def run(args) -> int:
     sys.setswitchinterval(0.0005)
     rig = SimRig(subject=args.subject, speed=speed, seed=args.seed, faults=faults,
                  sample_rate_hz=args.sample_rate_hz, variant=args.variant, snr_db=args.snr_db,
-                 can_transport=args.can_transport)
+                 can_transport=args.can_transport, enable_line=args.enable_line)
     try:
         ann = rig.start()
         sys.stdout.write(json.dumps(ann) + "\n")

@@ -83,13 +83,15 @@ class Outcome:
 def run_in_process(tmp: Path, protocol: Path, *, speed: float = 10.0, subject="us-50th-male",
                    sim_subject=None, faults=(), hook: Callable[[Any, SweepEngine, SimRig], None] | None = None,
                    after_run: Callable[[Any, SimRig], dict] | None = None, seed: int = 0,
-                   swap_nodes: bool = False, sim_clock: bool = True) -> Outcome:
+                   swap_nodes: bool = False, sim_clock: bool = True,
+                   enable_line: str = "none") -> Outcome:
     """Run ``protocol`` on a simulated rig in this process, composed as the session does: every
     driver wait on the simulated rig's clock, the rig paced by back-pressure
     (``daq.policy_for``). ``sim_clock=False``: timing as on real hardware (wall clock: the rig
-    runs at ``speed`` whatever the host does)."""
+    runs at ``speed`` whatever the host does). ``enable_line``: the simulated rig's amplifier
+    inhibit wired to that line of the serial port (then reached over RFC 2217)."""
     sim = SimRig(subject=str(resolve_subject(sim_subject or subject)), speed=speed, seed=seed,
-                 faults=faults)
+                 faults=faults, enable_line=enable_line)
     ann = sim.start()
     rig = None
     try:
