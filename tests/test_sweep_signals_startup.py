@@ -151,7 +151,9 @@ def _wait_held(p, timeout: float = 30.0) -> None:
 
 def _nothing_left(tmp_path: Path, out: Path, mark: str, before: set[str]) -> None:
     assert not out.exists() or not list(out.iterdir()), list(out.iterdir())
-    assert {x.name for x in tmp_path.iterdir()} == before      # no stray file in the cwd either
+    # no stray file in the cwd either (--out may exist, empty: the start-up checks that it can
+    # be written, with a probe file it removes again, before any rig starts)
+    assert {x.name for x in tmp_path.iterdir()} <= before | {out.name}
     time.sleep(0.3)
     assert sim_processes(mark) == []
 
