@@ -366,17 +366,22 @@ def test_todays_earlier_exposure_counts(tmp_path):
 
 
 @pytest.mark.timeout(120)
-def test_explicit_rig_file_drives_that_rig(tmp_path):
+@pytest.mark.parametrize("line", ["none", "rts"])
+def test_explicit_rig_file_drives_that_rig(tmp_path, line):
     """Real hardware is reached only through an explicit rig file: here one that names the
     ports of a simulated rig started separately (at 5x, which the sweep does not know: it runs
-    with the watchdog and timeouts of real time)."""
-    with SimRigProcess(["--speed", "5"]) as proc:
+    with the watchdog and timeouts of real time). With ``line`` rts the rig's amplifier inhibit
+    is wired to RTS and the rig file says so (the port over RFC 2217, which carries the line);
+    without, the sweep says at its start that it has no drive-enable line."""
+    with SimRigProcess(["--speed", "5", "--enable-line", line]) as proc:
         ann = proc.announcement
         can = ann["can"]
+        exciter = (f'url = "{ann["serial_port"]}"' if line == "none" else
+                   f'url = "{ann["serial_url"]}"\nenable_line = "{line}"\nenable_polarity = "high"')
         (tmp_path / "rig.toml").write_text(f"""
 name = "bench rig"
 [exciter]
-url = "{ann['serial_port']}"
+{exciter}
 [can]
 interface = "{can['interface']}"
 channel = "{can['channel']}"
@@ -403,3 +408,5 @@ max_displacement_m_peak = 0.025
     assert 'name = "bench rig"' in rec.rig_source and rec.sim_truth is None
     start = next(e for e in rec.events if e.kind == "start")
     assert "watchdog 2 s" in start.message
+    warned = [e.message for e in rec.events if e.kind == "warning" and "drive-enable" in e.message]
+    assert len(warned) == (1 if line == "none" else 0), warned
