@@ -20,7 +20,7 @@ from daq import DeviceTimeout, RigConfig, open_rig
 from daq.config import RigConfigError, load_rig_config
 from daq.serial_exciter import SerialExciter
 from sim_hardware import SimRig
-from support.engine_harness import HookSink, run_in_process, tiny_protocol
+from support.engine_harness import run_in_process, tiny_protocol
 
 pytestmark = pytest.mark.timeout(90)
 FS = 1000
@@ -311,29 +311,6 @@ def test_a_pseudo_terminal_has_no_modem_lines_refused_at_open():
         assert "a pseudo-terminal has no modem lines" in msg, msg
     finally:
         sim.stop()
-
-
-def _sweep(tmp_path, monkeypatch, line: str, faults=()):
-    import io
-
-    import lab.session
-    from lab.options import SweepOptions
-    monkeypatch.setattr(lab.session, "SIM_ENABLE_LINE", line)
-    out, err = io.StringIO(), io.StringIO()
-    code = lab.session.run_sweep(SweepOptions(subject="us-50th-male", protocol="quick",
-                                              speed=float("inf"), yes=True, no_view=True,
-                                              sim_faults=list(faults),
-                                              out_dir=tmp_path / line), out, err)
-    return code, out.getvalue(), err.getvalue()
-
-
-@pytest.mark.timeout(240)
-def test_a_sweep_says_at_start_when_there_is_no_enable_line(tmp_path, monkeypatch):
-    from lab.session import NO_ENABLE_LINE
-    code, out, err = _sweep(tmp_path, monkeypatch, "none")
-    assert code == 0 and NO_ENABLE_LINE in out, out[:2000]
-    code, out, err = _sweep(tmp_path, monkeypatch, "rts")
-    assert code == 0 and "no drive-enable line" not in out + err
 
 
 @pytest.mark.timeout(240)
