@@ -196,9 +196,10 @@ class Drive:
         self.ex.set_slew(self.ramp_rate)
         self.slew = self.ramp_rate
 
-    def set_drive(self, v: float, phase: Phase = Phase.RAMP) -> None:
+    def set_drive(self, v: float, phase: Phase = Phase.RAMP, catch_up: bool = True) -> None:
         """Set the target drive (V peak) and wait, ticking, until the controller's ramp ends
-        (at most the slew's time plus ``ramp_timeout_s``), then catch up."""
+        (at most the slew's time plus ``ramp_timeout_s``), then catch up (``catch_up`` False:
+        the caller sends its next command first and catches up after it)."""
         v = float(v)
         slew = self._slew_for(v)
         ramp_s = max(abs(v - self.drive), abs(v - self.high_v_peak)) / slew
@@ -208,7 +209,8 @@ class Drive:
         self.drive = v
         self.wait_until(lambda st: not st.ramping, phase, ramp_s + self.opt.ramp_timeout_s)
         self.high_v_peak = v
-        self.catch_up()
+        if catch_up:
+            self.catch_up()
 
     def _slew_for(self, v: float) -> float:
         """Slew for a change to ``v`` (V/s): the protocol's ramp rate, but a full-scale change
@@ -239,18 +241,22 @@ class Drive:
 
     def move_to(self, frequency_hz: float, v: float) -> None:
         """Go to a new frequency and drive without ever exceeding the predicted level: lower the
-        drive before a frequency change, raise it after."""
+        drive before a frequency change (the change is sent once the controller reports the
+        ramp down ended), raise it after (the raise is sent right after the change: the
+        controller takes them in order). One catch-up at the end: the samples read before it
+        are the previous settings', so none is taken for the new step's."""
         self.set_phase(Phase.RAMP)
         if not self.output_is_on:
             self.output_on(frequency_hz, v)
             return
         if v < self.drive:
-            self.set_drive(v)
+            self.set_drive(v, catch_up=False)
         self.ex.set_frequency(frequency_hz)
         self.freq = frequency_hz
-        self.catch_up()
         if v > self.drive:
             self.set_drive(v)
+        else:
+            self.catch_up()
 
     def ramp_out(self) -> None:
         """Ramp the drive to 0 at the slew rate, output off, verified (a SafetyFault if not)."""

@@ -185,9 +185,9 @@ class LevelLoop:
         a = self.fit()
         while not ctl.within(a):
             if updates >= max_updates:
-                raise UnreachableStep(f"level did not converge at {d.freq:g} Hz after {updates} "
-                                  f"updates (feet {a:.3g} m/s² peak, target "
-                                  f"{ctl.target_m_s2_peak:.3g})", "level_loop")
+                raise UnreachableStep(f"level did not converge at {d.freq:g} Hz after "
+                                      f"{updates} updates (feet {a:.3g} m/s² peak, target "
+                                      f"{ctl.target_m_s2_peak:.3g})", "level_loop")
             self.update(ctl, a, first_max_ratio if updates == 0 else None)
             updates += 1
             a = self.fit()
@@ -203,7 +203,7 @@ class LevelLoop:
         v = ctl.update(d.drive, a, max_ratio if trusted else None)
         if v > ctl.max_drive_v_peak * (1 + 1e-9):
             raise UnreachableStep(f"drive saturation: {v:.2f} V peak would be needed at "
-                              f"{d.freq:g} Hz (max drive {ctl.max_drive_v_peak:g} V)",
-                              "drive_max")
+                                  f"{d.freq:g} Hz (max drive {ctl.max_drive_v_peak:g} V)",
+                                  "drive_max")
         self.check_predicted(v)
         d.set_drive(v, Phase.LEVEL)

@@ -125,8 +125,8 @@ class StepRunner:
         need = target * g
         trusted = u <= tol
         if trusted and need > self.max_drive_v_peak * (1 + 1e-9):
-            raise UnreachableStep(f"drive saturation: {need:.2f} V peak would be needed at {f:g} Hz "
-                              f"(max drive {self.max_drive_v_peak:g} V)", "drive_max")
+            raise UnreachableStep(f"drive saturation: {need:.2f} V peak would be needed at "
+                                  f"{f:g} Hz (max drive {self.max_drive_v_peak:g} V)", "drive_max")
         # trusted: glide to the prediction (worst overshoot u <= tolerance); else from below
         v = min(need if trusted else need * (1.0 - u), self.max_drive_v_peak)
         d.target = target
@@ -146,18 +146,24 @@ class StepRunner:
             if not land.within(a):
                 self.level.update(land, a, 20.0)
                 updates = 1
+        settle_s, early = step.settle_s, True
         while True:
-            a, gross = self._settle(step, land, check_early=True)
+            a, gross = self._settle(step, land, check_early=early, seconds=settle_s)
             if not gross and land.within(a):
                 break
             if updates >= opt.max_level_updates:
-                raise UnreachableStep(f"level did not converge at {f:g} Hz after {updates} updates "
-                                  f"(feet {a:.3g} m/s² peak, target {target:.3g})", "level_loop")
+                raise UnreachableStep(f"level did not converge at {f:g} Hz after {updates} "
+                                      f"updates (feet {a:.3g} m/s² peak, target {target:.3g})",
+                                      "level_loop")
             self.emitter.event("level", f"level {land.error(a):+.1%} off the target "
                                f"{'early in' if gross else 'at the end of'} the settle: updating")
-            # a miss: one update from that fit, then the settle (and its level check) again
+            # a miss: one update from that fit, then the settle (and its level check) again;
+            # after a small update only as long as its own transient needs (_resettle_s)
+            before = d.drive
             self.level.update(land, a)
             updates += 1
+            settle_s = step.settle_s if gross else self._resettle_s(step, d.drive / before - 1.0)
+            early = settle_s >= step.settle_s
         self.gains.remember(f, d.drive, a)           # landed: fit meanwhile (while measuring)
         self.gains.start_fit()
         est, first, n, measure_s = self._measure(step)
@@ -181,8 +187,26 @@ class StepRunner:
         r = min(done, key=lambda r: abs(math.log(r.frequency_hz / f)))
         return max(1.0, r.transmissibility / r.predicted_transmissibility)
 
-    def _settle(self, step: Step, land: LevelController, check_early: bool) -> tuple[float, bool]:
-        """Wait ``step.settle_s`` at the current drive, checking the level inside it:
+    def _resettle_s(self, step: Step, change: float) -> float:
+        """The settle after a small level update (relative drive change ``change``), s. A linear
+        plant's transient scales with the change: the step's settle lets the transient of a
+        whole change decay to 1 % (the model's ``model_fraction``, or the protocol's cycles and
+        seconds where longer), so that of a change ``x`` is below 1 % after the fraction
+        ln(100 x) / ln(100) of it. At least the level loop's short settle and one level fit
+        (the fit over its end decides again), at most the step's settle."""
+        opt, f = self.opt, step.frequency_hz
+        x = abs(change)
+        if x >= 1.0:
+            return step.settle_s
+        fraction = max(0.0, math.log(100.0 * x) / math.log(100.0)) if x > 0 else 0.0
+        least = (max(opt.level_settle_cycles / f, opt.level_settle_s)
+                 + max(opt.level_fit_cycles / f, opt.level_fit_s))
+        return min(step.settle_s, max(least, fraction * step.settle_s))
+
+    def _settle(self, step: Step, land: LevelController, check_early: bool,
+                seconds: float | None = None) -> tuple[float, bool]:
+        """Wait ``seconds`` (default ``step.settle_s``) at the current drive, checking the
+        level inside it:
         (feet m/s² peak over the end of the settle, gross miss seen early). With
         ``check_early`` the first ``level_settle`` + ``level_fit`` of it are a level fit (phase
         LEVEL, outside the abort band's watch); a level beyond ``gross_fraction`` x the
@@ -190,7 +214,8 @@ class StepRunner:
         d, opt, f = self.drive, self.opt, step.frequency_hz
         fit_s = max(opt.level_fit_cycles / f, opt.level_fit_s)
         parts: list[np.ndarray] = []
-        left = step.settle_s
+        total = step.settle_s if seconds is None else seconds
+        left = total
         if check_early:
             early_s = min(left, max(opt.level_settle_cycles / f, opt.level_settle_s) + fit_s)
             feet, _h, _ = d.collect(early_s, Phase.LEVEL)
@@ -203,7 +228,7 @@ class StepRunner:
             feet, _h, _ = d.collect(left, Phase.SETTLE)
             parts.append(feet)
         feet = np.concatenate(parts) if parts else np.zeros(0)
-        return self._fit_end(feet, f, max(fit_s, 0.5 * step.settle_s)), False
+        return self._fit_end(feet, f, min(total, max(fit_s, 0.5 * total))), False
 
     def _fit_end(self, feet: np.ndarray, f: float, seconds: float) -> float:
         """Feet amplitude (m/s² peak) over the last whole cycles of the last ``seconds``."""

@@ -120,7 +120,7 @@ def test_simulated_rig_skips_the_steps_the_drive_ceiling_cannot_reach(tmp_path):
     path = tiny_protocol(tmp_path)
     path.write_text(path.read_text().replace(
         "max_drive_v_peak = 8.0", 'max_drive_v_peak = 2.0\non_unreachable_step = "skip"'))
-    out = run_in_process(tmp_path, path, speed="max")
+    out = run_in_process(tmp_path, path, speed=50.0)
     assert out.ended.status == "completed", out.ended.reason
     rec = read_recording(out.path)
     assert [float(f) for f in rec.steps["frequency_hz"]] == [12.0, 25.0]
