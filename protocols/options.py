@@ -20,10 +20,15 @@ class EngineOptions:
     resettle_fraction: float = 0.85    # ... and re-converges after settling beyond this fraction
     land_fraction: float = 0.4         # a step has landed when its level at the end of the
                                        # settle is within this fraction of the tolerance
+    glide_uncertainty: float = 3.0     # a step glides straight to its level while the
+                                       # prediction's uncertainty is within this x the tolerance
     gross_fraction: float = 1.5        # early in the settle, a level beyond this fraction of the
                                        # tolerance is a miss at once
     probe_drive_v_peak: float = 0.25   # loop check: drives probe and 2 x probe, V peak
     probe_fit_s: float = 0.5
+    fit_agree: float = 0.008           # a fit before an approach's update: two consecutive
+    fit_max_windows: int = 3           # windows agreeing within this, at most this many
+    fit_wait_wall_s: float = 0.3       # wait this long (wall) for a running gain fit, at most
     ramp_timeout_s: float = 2.0        # a ramp may take this much longer than slew predicts
     ramp_cycles: float = 8.0           # a full-scale drive change takes at least this many cycles
     uncertainty_check_s: float = 0.5   # re-estimate the dwell's uncertainty this often

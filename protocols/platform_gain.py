@@ -38,6 +38,8 @@ UNKNOWN = 0.9             # the uncertainty of a prediction that rests on (almos
 MIN_UNCERTAINTY = 0.003   # fit, noise and drift of a well-known plant, fraction
 MIN_FREQUENCIES = 4       # distinct converged frequencies before the physical form is trusted
 SAME_FREQUENCY = 0.01     # a frequency measured before, at a smaller level (the loop check)
+LEARN_FRACTION = 0.5      # of the form's last miss taken off the next prediction
+LOCAL_OCTAVES = 0.3       # a fit toward the next frequency weighs the points within ~this
 
 _SCALE = np.array([50.0, 3e4, 300.0, 1.0, 0.2])        # typical M, k, c, μ, λ
 _LOW = np.array([0.0, 0.0, 0.0, 0.3, 0.6])
@@ -62,6 +64,10 @@ class PlatformGain:
             if mass is None or mass.shape != self._grid.shape:
                 mass = np.array([complex(apparent_mass_kg(float(f))) for f in self._grid])
             self._mass = mass
+        self.probes: dict[float, float] = {}   # probed frequency (Hz) -> its uncertainty
+        self.form_errors: list[tuple[float, float]] = []   # (Hz, the form's own miss there)
+        self._form_predictions: dict[float, float] = {}   # Hz -> the form's prediction
+        self.last_source = "none"               # what the last prediction rested on
         self._fit: tuple[np.ndarray, float] | None = None
         self._fit_points: dict[float, float] = {}      # the points self._fit was made from
         self._last_q: np.ndarray | None = None
@@ -81,29 +87,59 @@ class PlatformGain:
         if not (feet_m_s2_peak > 0 and drive_v_peak > 0):
             return
         self.memory.remember(frequency_hz, drive_v_peak, feet_m_s2_peak)
+        self.probes.pop(float(frequency_hz), None)       # a converged step replaces a probe
+        if predicted is not None and predicted > 0:
+            actual = drive_v_peak / feet_m_s2_peak
+            self.errors.append(predicted / actual - 1.0)
+            form = self._form_predictions.get(float(frequency_hz))
+            if form is not None:
+                self.form_errors.append((float(frequency_hz), form / actual - 1.0))
+
+    def remember_probe(self, frequency_hz: float, drive_v_peak: float, feet_m_s2_peak: float,
+                       uncertainty: float, predicted: float | None = None) -> None:
+        """A probe: the gain measured at a small drive at a frequency still to come, with its
+        uncertainty (a fraction: transient left and noise). A step there predicts from it
+        (:meth:`predict`, at least ``SAME_FREQUENCY``: the amplifier's gain changes a little
+        with level); ``predicted`` (the physical form's prediction for it before) is a
+        realised error of the form like a step's."""
+        if not (feet_m_s2_peak > 0 and drive_v_peak > 0):
+            return
+        self.memory.remember(frequency_hz, drive_v_peak, feet_m_s2_peak)
+        self.probes[float(frequency_hz)] = max(SAME_FREQUENCY, float(uncertainty))
         if predicted is not None and predicted > 0:
             self.errors.append(predicted / (drive_v_peak / feet_m_s2_peak) - 1.0)
 
     # ------------------------------------------------------------------ fitting in the background
-    def start_fit(self) -> None:
+    def start_fit(self, toward_hz: float | None = None) -> None:
         """Fit the physical form to the points known now in a background thread (a fit takes
         0.05-0.5 s of CPU; the engine keeps reading blocks and polling the controller, whose
         watchdog must hear from it, meanwhile). :meth:`predict` uses the newest finished fit
         (the form changes little from one point to the next); the nearest point's own value
-        always comes from the points as they are then."""
+        always comes from the points as they are then. ``toward_hz``: the frequency to be
+        predicted next (the next step): the points near it weigh more (``LOCAL_OCTAVES``), so
+        a subject unlike the model is fitted where it matters."""
         if self._mass is None or len(self.memory.points) < MIN_FREQUENCIES or self.fitting():
             return
         points = dict(self.memory.points)
-        self._worker = threading.Thread(target=self._fit_now, args=(points,), daemon=True,
-                                        name="platform-gain-fit")
+        self._worker = threading.Thread(target=self._fit_now, args=(points, toward_hz),
+                                        daemon=True, name="platform-gain-fit")
         self._worker.start()
 
     def fitting(self) -> bool:
         """True while a background fit runs (wait for it, reading blocks, before predicting)."""
         return self._worker is not None and self._worker.is_alive()
 
-    def _fit_now(self, points: dict[float, float]) -> None:
-        fit = self._fitted_to(points)
+    def wait_fit(self, timeout_wall_s: float) -> None:
+        """Wait up to ``timeout_wall_s`` of wall time for a running background fit (a warm fit
+        takes ~10 ms; the first, from four starts, ~0.25 s). The engine's thread is held that
+        long at most, far within the controller watchdog's time; on the simulated rig its
+        clock waits meanwhile (back-pressure), so the prediction does not depend on how busy
+        the host is unless a fit takes longer."""
+        if self._worker is not None:
+            self._worker.join(timeout_wall_s)
+
+    def _fit_now(self, points: dict[float, float], toward_hz: float | None = None) -> None:
+        fit = self._fitted_to(points, toward_hz)
         self._fit, self._fit_points = fit, points
 
     # ------------------------------------------------------------------ prediction
@@ -122,12 +158,28 @@ class PlatformGain:
         if physical:
             q, s = self._fit
             g = s * self._shape(q, f) * pts[near] / (s * self._shape(q, near))
+            self._form_predictions[f] = g
+            # the form's misses run on from one step to the next where the subject differs
+            # from the model (in-50th-male on the us-50th-male model: -0.8, -0.9, -1.2, -1.1 %
+            # at 14-17 Hz): half the last miss, where it was within half an octave, is taken
+            # off (learning the ratio of measured to predicted as the sweep goes)
+            if self.form_errors:
+                f_last, e_last = self.form_errors[-1]
+                if abs(math.log2(f / f_last)) <= 0.5:
+                    g /= 1.0 + LEARN_FRACTION * e_last
         else:
             g = self.memory.predict(f)
+        if distance_oct < 0.01 and near in self.probes:  # probed here (a smaller level)
+            self.last_source = "probe"
+            return pts[near], self.probes[near]
         if distance_oct < 0.01 and not self.errors:    # measured here before (the loop check)
+            self.last_source = "probe"
             return pts[near], SAME_FREQUENCY
-        if not physical or distance_oct > 1.0 or len(self.errors) < 2:
+        self.last_source = "physical" if physical else "memory"
+        if not physical or distance_oct > 1.0 or not self.errors:
             return g, UNKNOWN
+        if len(self.errors) == 1:                # one realised error: trusted three times it
+            return g, min(max(MIN_UNCERTAINTY, 3.0 * abs(self.errors[0])), UNKNOWN)
         u = max(MIN_UNCERTAINTY, 1.5 * max(abs(e) for e in self.errors[-2:]))
         return g, min(u, UNKNOWN)
 
@@ -141,17 +193,26 @@ class PlatformGain:
         z = np.abs(q[0] - q[1] / w ** 2 - 1j * q[2] / w + q[3] * self._mapp(f, q[4]))
         return z if np.ndim(f) else float(z[0])
 
-    def _fitted_to(self, points: dict[float, float]) -> tuple[np.ndarray, float]:
+    def _fitted_to(self, points: dict[float, float],
+                   toward_hz: float | None = None) -> tuple[np.ndarray, float]:
         """Least squares on log |V/a| over ``points`` (the scale s in closed form), from the
         last fit and one fixed start (four starts the first time); weakly held to μ = λ = 1
-        where the points do not decide."""
+        where the points do not decide. With ``toward_hz`` each point weighs
+        exp(-(octaves from it / LOCAL_OCTAVES)² / 2) (+0.001): where the form cannot follow
+        the plant everywhere (a subject unlike the model: on the simulated rig the global
+        fit's residual waves by ±7 %), it follows it near the next prediction (the median
+        miss of in-50th-male on the us-50th-male model fell from 1.9 % to 0.8 % offline)."""
         fs = np.array(sorted(points))
         lg = np.log([points[f] for f in fs])
         prior = np.array([50.0, 0.0, 0.0, 1.0, 1.0])
+        w = (np.ones_like(fs) if toward_hz is None else
+             np.exp(-0.5 * (np.log2(fs / toward_hz) / LOCAL_OCTAVES) ** 2) + 1e-3)
+        sw = np.sqrt(w)
 
         def residual(q: np.ndarray) -> np.ndarray:
             r = np.log(self._shape(q, fs)) - lg
-            return np.concatenate([r - r.mean(), 0.01 * (q[3:] - prior[3:]) / _SCALE[3:]])
+            m = np.sum(w * r) / np.sum(w)
+            return np.concatenate([sw * (r - m), 0.01 * (q[3:] - prior[3:]) / _SCALE[3:]])
 
         best = None
         starts = [np.array(x) for x in _STARTS] if self._last_q is None else \
@@ -161,5 +222,5 @@ class PlatformGain:
             if best is None or sol.cost < best.cost:
                 best = sol
         q = self._last_q = best.x
-        s = float(np.exp(np.mean(lg - np.log(self._shape(q, fs)))))
+        s = float(np.exp(np.sum(w * (lg - np.log(self._shape(q, fs)))) / np.sum(w)))
         return q, s

@@ -119,36 +119,46 @@ class StepRunner:
         d, opt = self.drive, self.opt
         f, target, tol = step.frequency_hz, step.level_m_s2_peak, step.tolerance
         land = LevelController(target, opt.land_fraction * tol, self.max_drive_v_peak)
+        self.gains.wait_fit(opt.fit_wait_wall_s)
         g, u = self.gains.predict(f)                  # V per m/s² peak, its uncertainty
+        source = self.gains.last_source
         if g is None:                                 # nothing converged yet: from the probe
             g = self.opt.probe_drive_v_peak / target
         need = target * g
-        trusted = u <= tol
+        trusted = u <= opt.glide_uncertainty * tol
         if trusted and need > self.max_drive_v_peak * (1 + 1e-9):
             raise UnreachableStep(f"drive saturation: {need:.2f} V peak would be needed at "
                                   f"{f:g} Hz (max drive {self.max_drive_v_peak:g} V)", "drive_max")
-        # trusted: glide to the prediction (worst overshoot u <= tolerance); else from below
-        v = min(need if trusted else need * (1.0 - u), self.max_drive_v_peak)
+        # trusted: glide to the prediction, or where u is beyond the tolerance to the highest
+        # drive that cannot pass target x (1 + tolerance) for a miss within u (the settle's
+        # level check then updates); else from below
+        top = need * min(1.0, (1.0 + tol) / (1.0 + u))
+        v = min(top if trusted else need * (1.0 - u), self.max_drive_v_peak)
         d.target = target
         self.emitter.event("step", f"step {step.index + 1}/{len(self.plan)}: {f:g} Hz",
                            index=step.index, frequency_hz=f, predicted_drive_v_peak=need,
                            prediction_uncertainty=u)
         self.level.check_new_frequency(f, v, g * (1.0 - min(u, 0.5)),
                                        abs(complex(self.predict(f))) * self._head_margin(f))
+        before = d.drive if d.output_is_on else 0.0
         d.move_to(f, v)
+        change = abs(d.drive - before) / max(d.drive, before, 1e-12)
         updates = 0
         if not trusted:
-            # from below: one update from a level fit at this frequency (up to x20: it rests on
+            # from below: one update from a level fit at this frequency (up to x50: it rests on
             # a measurement here, unless that level is below 1 % of the target or 5x the noise
             # of the loop check: then the drive only doubles); the settle's own level check
             # then confirms it, so an accurate update costs no second fit
-            a = self.level.fit()
+            a = self._approach_fit(f)
             if not land.within(a):
-                self.level.update(land, a, 20.0)
+                before = d.drive
+                self.level.update(land, a, 50.0)
+                change = abs(d.drive - before) / max(d.drive, before, 1e-12)
                 updates = 1
         settle_s, early = step.settle_s, True
         while True:
-            a, gross = self._settle(step, land, check_early=early, seconds=settle_s)
+            a, gross = self._settle(step, land, check_early=early, seconds=settle_s,
+                                    change=change)
             if not gross and land.within(a):
                 break
             if updates >= opt.max_level_updates:
@@ -162,15 +172,45 @@ class StepRunner:
             before = d.drive
             self.level.update(land, a)
             updates += 1
+            change = abs(d.drive - before) / max(d.drive, before, 1e-12)
             settle_s = step.settle_s if gross else self._resettle_s(step, d.drive / before - 1.0)
             early = settle_s >= step.settle_s
         self.gains.remember(f, d.drive, a)           # landed: fit meanwhile (while measuring)
-        self.gains.start_fit()
+        later = self.plan[step.index + 1:]
+        self.gains.start_fit(later[0].frequency_hz if later else None)
         est, first, n, measure_s = self._measure(step)
-        self.gains.remember(f, d.drive, est.feet_m_s2_peak, predicted=g)
+        # a realised error of the physical form (not of a probe's or the memory's guess)
+        self.gains.remember(f, d.drive, est.feet_m_s2_peak,
+                            predicted=g if source == "physical" else None)
         control_s = max(0.0, self.exposure.motion_s - self._motion_mark - step.settle_s - measure_s)
         self._motion_mark = self.exposure.motion_s
         return self._step_result(step, est, updates, step.settle_s, measure_s, first, n, control_s)
+
+    def _approach_fit(self, f: float) -> float:
+        """The feet level (m/s² peak) at an approach's drive, for the update to the target:
+        after the level loop's short settle, level fits over consecutive windows until two
+        agree within ``fit_agree`` (the transient of the move has decayed: near a lightly
+        damped mode, e.g. the loaded platform's near 2.5 Hz on the simulated rig, one short fit
+        missed by 3 % and cost two more updates), at most ``fit_max_windows``; the level is
+        that of the last two windows together (the head's too, for the limit check of the
+        update)."""
+        d, opt, lv = self.drive, self.opt, self.level
+        d.run_for(max(opt.level_settle_cycles / f, opt.level_settle_s), Phase.LEVEL)
+        n_s = max(opt.level_fit_cycles / f, opt.level_fit_s)
+        last = None
+        for _ in range(max(1, opt.fit_max_windows)):
+            feet, head, _ = d.collect(n_s, Phase.LEVEL)
+            amp = fit_amplitude(feet, d.fs, f)
+            lv.last_feet_m_s2_peak, lv.last_head_m_s2_peak = amp, fit_amplitude(head, d.fs, f)
+            if last is not None:
+                agree = last[2] > 0 and abs(amp / last[2] - 1.0) <= opt.fit_agree
+                both_f, both_h = np.concatenate((last[0], feet)), np.concatenate((last[1], head))
+                lv.last_feet_m_s2_peak = fit_amplitude(both_f, d.fs, f)
+                lv.last_head_m_s2_peak = fit_amplitude(both_h, d.fs, f)
+                if agree:
+                    break
+            last = (feet, head, amp)
+        return lv.last_feet_m_s2_peak
 
     def skipped(self) -> None:
         """A step was skipped (the engine ramped the drive down): the next step's level
@@ -204,7 +244,7 @@ class StepRunner:
         return min(step.settle_s, max(least, fraction * step.settle_s))
 
     def _settle(self, step: Step, land: LevelController, check_early: bool,
-                seconds: float | None = None) -> tuple[float, bool]:
+                seconds: float | None = None, change: float = 0.0) -> tuple[float, bool]:
         """Wait ``seconds`` (default ``step.settle_s``) at the current drive, checking the
         level inside it:
         (feet m/s² peak over the end of the settle, gross miss seen early). With
@@ -222,7 +262,11 @@ class StepRunner:
             parts.append(feet)
             left -= len(feet) / d.fs
             a = self._fit_end(feet, f, fit_s)
-            if math.isfinite(a) and abs(land.error(a)) > opt.gross_fraction * step.tolerance:
+            # after a large drive change (``change``, relative) the early fit still sees its
+            # transient: near a lightly damped mode up to ~15 % of the change (the simulated
+            # rig at 2.5 Hz: +4 % after a 60 % change that had landed); only beyond that a miss
+            gross = max(opt.gross_fraction * step.tolerance, 0.15 * change)
+            if math.isfinite(a) and abs(land.error(a)) > gross:
                 return a, True
         if left > 0.5 / d.fs:
             feet, _h, _ = d.collect(left, Phase.SETTLE)
