@@ -8,7 +8,8 @@ the view gets it (live lag p50 about 160 ms at 1 kHz, against the goal of 100 ms
 engine's block smaller would double the heartbeat polls and the HDF5 flushes of every sweep.
 
 :class:`PreviewAcquisition` stands between the engine and the acquisition instead: it reads the
-engine's block of ``n`` samples as consecutive reads of ``piece`` samples, hands each piece to
+engine's block of ``n`` samples as consecutive reads of equal pieces of at most ``piece`` samples,
+hands each piece to
 ``preview`` (the Rerun sink's :meth:`sinks.rerun_view.RerunSink.preview`) the moment it is read,
 and returns to the engine the one block they make: the same samples, the same counts of lost
 samples, the same clipping flag, the same timeouts (each read waits at most ``timeout_s``
@@ -72,13 +73,10 @@ class PreviewAcquisition:
         n = int(n_samples)
         if n <= self.piece:
             return self._show(self._acq.read_block(n, timeout_s=timeout_s))
-        parts = []
-        left = n
-        while left > 0:
-            k = min(self.piece, left)
-            parts.append(self._show(self._acq.read_block(k, timeout_s=timeout_s)))
-            left -= k
-        return join_blocks(parts)
+        count = -(-n // self.piece)                  # pieces of equal size, none above piece
+        edges = [round(i * n / count) for i in range(count + 1)]
+        return join_blocks([self._show(self._acq.read_block(b - a, timeout_s=timeout_s))
+                            for a, b in zip(edges[:-1], edges[1:])])
 
     def _show(self, block: Block) -> Block:
         try:

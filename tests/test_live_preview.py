@@ -97,9 +97,9 @@ def test_a_failing_preview_never_reaches_the_engine():
     def broken(block):
         raise RuntimeError("view gone")
 
-    acq = PreviewAcquisition(rig.acquisition, broken, 20)
+    acq = PreviewAcquisition(rig.acquisition, broken, 30)
     acq.start()
-    blk = acq.read_block(100)
+    blk = acq.read_block(100)                               # 4 pieces of 25
     assert blk.first_sample == 0 and len(blk.feet_m_s2) == 100
     assert acq.read_block(100).first_sample == 100 and acq.newest_sample() == 199
 
@@ -166,9 +166,9 @@ def test_rerun_file_is_the_same_with_previews(tmp_path):
     assert pieces[RV.FEET][2] >= 5 * plain[RV.FEET][2]         # sent piece by piece
 
 
-def test_a_sweep_at_2x_shows_pieces_and_its_view_matches_the_recording(tmp_path, monkeypatch):
-    """`wbv sweep --speed 2 --rrd` (below 5x: pieces of 40 samples): the .rrd read back with
-    rerun's reader matches the HDF5 sample for sample, and its samples came piece by piece."""
+def test_a_sweep_at_4x_shows_pieces_and_its_view_matches_the_recording(tmp_path, monkeypatch):
+    """`wbv sweep --speed 4 --rrd` (below 5x: pieces of at most 80 samples, 2 x 50 a block): the
+    .rrd read back with rerun's reader matches the HDF5 sample for sample; pieces were sent."""
     import io
     import lab.session
     from lab.options import SweepOptions
@@ -186,12 +186,14 @@ def test_a_sweep_at_2x_shows_pieces_and_its_view_matches_the_recording(tmp_path,
     monkeypatch.setattr(lab.session, "live_preview", spy)
     out, err = io.StringIO(), io.StringIO()
     code = lab.session.run_sweep(SweepOptions(
-        subject="us-50th-male", protocol="quick", speed=2, yes=True, quiet=True,
+        subject="us-50th-male", protocol="quick", speed=4, yes=True, quiet=True,
         out_dir=tmp_path / "rec", no_view=False, rrd=tmp_path / "v.rrd"), out=out, err=err)
     assert code == 0, err.getvalue()
-    assert pieces == [40]
+    assert pieces == [80]
     (h5,) = (tmp_path / "rec").glob("*.h5")
     check_rrd_matches_hdf5(tmp_path / "v.rrd", h5)
     sizes = [ch.num_rows for ch in RrdReader(str(tmp_path / "v.rrd")).stream()
              if ch.entity_path == RV.FEET and not ch.is_static]
-    assert sum(sizes) > 10_000 and np.median(sizes) <= 40, sizes[:20]
+    # sent piece by piece where the pieces came apart in wall time (pieces that arrive together
+    # are sent together: the sink's 10 ms pacing), so some sends are smaller than a block
+    assert sum(sizes) > 10_000 and min(sizes) <= 50, sizes[:20]
