@@ -111,14 +111,14 @@ class BodyModel:
 
         ``method``: "impedance" (default: the fast tree elimination of :mod:`model.impedance`)
         or "direct" (a 13 x 13 solve per frequency, the reference)."""
-        if method not in METHODS:
-            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         f = np.asarray(freq_hz, dtype=float)
+        if method == "impedance":
+            T = impedance.response(self.frf_coefficients, f)
+            return T if f.ndim == 1 else T.reshape(f.shape + (len(self.free_names),))
         if method == "direct":
             return relative_response_direct(self.mass_kg, self.stiffness_N_per_m,
                                             self.damping_N_s_per_m, f)
-        T = impedance.response(self.frf_coefficients, f)
-        return T if f.ndim == 1 else T.reshape(f.shape + (len(self.free_names),))
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
 
     @functools.cached_property
     def frf_coefficients(self) -> np.ndarray:
@@ -126,7 +126,7 @@ class BodyModel:
         of its masses, springs and dashpots (read-only)."""
         return read_only(impedance.coefficients(
             np.diag(self.mass_kg), [k.stiffness_N_per_m for k in self.springs],
-            [k.damping_N_s_per_m for k in self.springs]), complex)
+            [k.damping_N_s_per_m for k in self.springs]))
 
     def transmissibility(self, freq_hz, to: str = "H", method: str = "impedance") -> np.ndarray:
         """Complex absolute acceleration of segment ``to`` over platform acceleration."""

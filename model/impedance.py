@@ -134,27 +134,48 @@ if TREE.levels != _EXPECTED or TREE.ground != slice(5, 7):
     raise AssertionError("model.impedance.response is written for the tree LT <- (CT RUL LUL) "
                          "<- (UT RLL LLL) <- (N RUA LUA) <- (H RLA LLA), feet on RLL LLL; "
                          f"SPRING_TABLE now gives {TREE}")
-#: rows of :func:`coefficients`: 0..13 the springs k* in tree order (0..11: of tree positions
-#: 1..12 to their parents; 12, 13: the platform links of RLL, LLL), 14..26 the diagonal Z of
-#: the dynamic stiffness at tree positions 0..12
-ROWS = 2 * _N + 1
+#: Rows of :func:`coefficients`, in 10 blocks of 3 (one level of the tree each): the diagonal
+#: Z = K_ii + s C_ii + s² m_i of the root (LT, then 2 empty rows) and of levels 1..4 (blocks
+#: 0-4); the springs k* = k + s c from the nodes of levels 1..4 to their parents (5-8); and the
+#: platform's push g = k + s c of the foot links on the nodes of level 2 (9: UT's row empty).
+BLOCKS = 10
+ROWS = 3 * BLOCKS
+_K_BLOCKS = (5, 6, 7, 8)
+_G_BLOCK = 9
+
+
+def _row_of(position: int, spring: bool = False) -> int:
+    """Row of the Z (or, with ``spring``, the k*) of tree position ``position``."""
+    if position == 0:
+        assert not spring
+        return 0
+    level = next(i for i, lev in enumerate(TREE.levels) if lev.start <= position < lev.stop)
+    block = _K_BLOCKS[level] if spring else level + 1
+    return 3 * block + position - TREE.levels[level].start
 
 
 def _maps() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The linear maps from mass (13), spring (14) and dashpot (14) values, FREE_NAMES and
-    SPRING_TABLE order, to the coefficients (27 rows x 3 powers of s, flat)."""
+    SPRING_TABLE order, to the coefficients (30 rows x 3 powers of s, flat)."""
     mm, mk, mc = (np.zeros((n, ROWS, 3)) for n in (_N, len(SPRING_TABLE), len(SPRING_TABLE)))
     for p, node in enumerate(TREE.nodes):
-        mm[node, _N + 1 + p, 2] = 1.0                        # Z: s² m
+        mm[node, _row_of(p), 2] = 1.0                        # Z: s² m
     for row, j in enumerate(TREE.springs):
         for out, power in ((mk, 0), (mc, 1)):                # k, c: powers 0 and 1 of s
-            out[j, row, power] = 1.0                         # k* = k + s c
             if row < _N - 1:                                 # the spring of position row + 1
-                out[j, _N + 1 + row + 1, power] += 1.0       # Z: on both of its ends
-                out[j, _N + 1 + _parent_position(row + 1), power] += 1.0
+                child = row + 1
+                out[j, _row_of(child, spring=True), power] = 1.0
+                out[j, _row_of(child), power] += 1.0                    # Z: on both ends
+                out[j, _row_of(_parent_position(child)), power] += 1.0
             else:                                            # a platform link
-                out[j, _N + 1 + TREE.ground.start + row - (_N - 1), power] += 1.0
+                p = TREE.ground.start + row - (_N - 1)
+                out[j, _row_of(p), power] += 1.0
+                out[j, 3 * _G_BLOCK + p - TREE.levels[1].start, power] = 1.0
     return tuple(x.reshape(x.shape[0], -1) for x in (mm, mk, mc))
+
+
+#: for each free mass (FREE_NAMES order), its row among the 15 of the result's 5 blocks
+_UNORDER = np.array([_row_of(p) for p in TREE.unorder])
 
 
 def _parent_position(child: int) -> int:
@@ -168,9 +189,9 @@ _MAP_MASS, _MAP_SPRING, _MAP_DASHPOT = _maps()
 
 
 def coefficients(mass_kg, spring_N_per_m, dashpot_N_s_per_m) -> np.ndarray:
-    """The frequency-independent part of an evaluation, (27, ..., 3) complex: the :data:`ROWS`
-    rows (the springs' k* = k + s c and the masses' Z = K_ii + s C_ii + s² m_i, tree order),
-    the batch dimensions, and per row the factors of 1, s, s² (s = jω). Linear in the inputs:
+    """The frequency-independent part of an evaluation, (30, ..., 3) real: the :data:`ROWS`
+    rows (the masses' Z = K_ii + s C_ii + s² m_i, the springs' k* = k + s c and the platform's
+    push, level by level), the batch dimensions, and per row the factors of 1, s, s² (s = jω). Linear in the inputs:
     (..., 13) masses (kg), (..., 14) springs (N/m) and dashpots (N·s/m) in FREE_NAMES /
     SPRING_TABLE order. Keep it to evaluate one model again (:func:`response`); where only
     the dashpots change, :func:`coefficients_of_dashpots` adds them to a fixed part."""
@@ -187,14 +208,14 @@ def coefficients_of_dashpots(fixed_flat, dashpot_N_s_per_m) -> np.ndarray:
 
 
 def fixed_coefficients(mass_kg, spring_N_per_m) -> np.ndarray:
-    """The masses' and springs' part of :func:`coefficients`, flat (..., 81) real."""
+    """The masses' and springs' part of :func:`coefficients`, flat (..., 90) real."""
     return (np.asarray(mass_kg, dtype=float) @ _MAP_MASS
             + np.asarray(spring_N_per_m, dtype=float) @ _MAP_SPRING)
 
 
 def _arrange(flat: np.ndarray) -> np.ndarray:
     out = flat.reshape(flat.shape[:-1] + (ROWS, 3))
-    return np.ascontiguousarray(np.moveaxis(out, -2, 0), dtype=complex)
+    return np.ascontiguousarray(np.moveaxis(out, -2, 0))
 
 
 def transmissibility(mass_kg, spring_N_per_m, dashpot_N_s_per_m, freq_hz) -> np.ndarray:
@@ -206,19 +227,24 @@ def transmissibility(mass_kg, spring_N_per_m, dashpot_N_s_per_m, freq_hz) -> np.
     return response(coefficients(mass_kg, spring_N_per_m, dashpot_N_s_per_m), freq_hz)
 
 
-_POWERS = np.arange(3)[:, None]
-
-
 def powers_of_s(freq_hz) -> np.ndarray:
     """(3, F) complex: 1, s, s² at s = j 2π f (exact: s² = −ω² + 0j) for the flattened
     ``freq_hz`` (Hz), for :func:`response_at`."""
-    return ((1j * TWO_PI) * np.asarray(freq_hz, dtype=float).reshape(-1)) ** _POWERS
+    s = (1j * TWO_PI) * np.asarray(freq_hz, dtype=float).reshape(-1)
+    powers = np.empty((3, s.size), complex)
+    powers[0] = 1.0
+    powers[1] = s
+    np.multiply(s, s, powers[2])                    # (0 + jω)² = −ω² + 0j exactly
+    return powers
 
 
 def response(coef, freq_hz) -> np.ndarray:
     """The transmissibility (..., F, 13), FREE_NAMES order, from :func:`coefficients`
-    (27, ..., 3) at the frequencies ``freq_hz`` (flattened, F)."""
-    return response_at(coef, powers_of_s(freq_hz))
+    (30, ..., 3) at the frequencies ``freq_hz`` (flattened, F)."""
+    powers = powers_of_s(freq_hz)
+    if coef.ndim == 2 and powers.shape[1] <= BLOCK_POINTS:      # one model, one block
+        return _block(coef, powers)
+    return response_at(coef, powers)
 
 
 #: points (subjects x frequencies) evaluated per block: the working arrays of a block stay in
@@ -251,35 +277,33 @@ def _block(coef, powers) -> np.ndarray:
 
     Arrays are node first, (node, ..., F): every step below is one numpy operation on a slice
     of three nodes (one level of the tree) for all subjects and frequencies at once."""
-    A = coef @ powers                               # (27, ..., F): k* and Z at every s
-    # k*: the springs, Z: the masses, tree order. Views are bound once and updated in place
-    # (``z -= x`` on a bound view saves the write-back that ``Z[a:b] -= x`` makes).
-    k, Z = A[:_N + 1], A[_N + 1:]
-    g = k[12:14]                                    # the platform links' push on RLL, LLL
-    k4, z3 = k[9:12], Z[7:10]                       # H, RLA, LLA onto N, RUA, LUA
-    q4 = k4 / Z[10:13]
+    # (30, ..., F) at every s: real coefficients times the powers' real and imaginary parts
+    # side by side (one real product, read back as complex: the same numbers, 2x faster)
+    A = (coef @ powers.view(float)).view(complex)
+    # one view per level (blocks of 3 rows), updated in place: each step is one numpy call
+    zr, z1, z2, z3, z4, k1, k2, k3, k4, g = A.reshape((BLOCKS, 3) + A.shape[1:])
+    q4 = k4 / z4                                    # H, RLA, LLA onto N, RUA, LUA
     z3 -= q4 * k4
-    k3, z_ut = k[6:9], Z[4]                         # N, RUA, LUA onto UT
-    q3 = k3 / z3
+    q3 = k3 / z3                                    # N, RUA, LUA onto UT
+    z_ut = z2[0]
     z_ut -= (q3 * k3).sum(axis=0)
-    k2, z1 = k[3:6], Z[1:4]                         # UT, RLL, LLL onto CT, RUL, LUL
-    q2 = k2 / Z[4:7]
+    q2 = k2 / z2                                    # UT, RLL, LLL onto CT, RUL, LUL
     z1 -= q2 * k2
-    r2 = g / Z[5:7]                                 # b / Z of RLL, LLL
-    b1 = q2[1:3] * g                                # the push passed on to RUL, LUL
-    k1, z0 = k[0:3], Z[0]                           # CT, RUL, LUL onto LT
-    q1 = k1 / z1
+    r2 = g / z2                                     # b / Z (0 for UT)
+    b1 = q2 * g                                     # the push passed on to RUL, LUL (0 for CT)
+    q1 = k1 / z1                                    # CT, RUL, LUL onto LT
+    z0 = zr[0]
     z0 -= (q1 * k1).sum(axis=0)
-    r1 = b1 / z1[1:3]
-    T = np.empty(Z.shape, complex)                  # back, root first: T = q T_parent + b / Z
-    t0, t1, t2 = T[0], T[1:4], T[4:7]               # (outputs given by position: faster)
-    np.divide((q1[1:3] * b1).sum(axis=0), z0, t0)
-    np.multiply(q1, t0, t1)
-    t1[1:3] += r1
+    r1 = b1 / z1
+    T = np.empty((5,) + z1.shape, complex)          # back, root first: T = q T_parent + b / Z
+    t0, t1, t2, t3, t4 = T
+    t_lt = t0[0]                                    # (outputs given by position: faster)
+    np.divide((q1 * b1).sum(axis=0), z0, t_lt)
+    np.multiply(q1, t_lt, t1)
+    t1 += r1
     np.multiply(q2, t1, t2)
-    t2[1:3] += r2
-    t3 = T[7:10]
-    np.multiply(q3, T[4], t3)
-    np.multiply(q4, t3, T[10:13])
-    out = T.take(TREE.unorder, 0)                   # FREE_NAMES order, node first
+    t2 += r2
+    np.multiply(q3, t2[0], t3)
+    np.multiply(q4, t3, t4)
+    out = T.reshape((15,) + T.shape[2:]).take(_UNORDER, 0)     # FREE_NAMES order, node first
     return out.T if out.ndim == 2 else out.transpose(tuple(range(1, out.ndim)) + (0,))
