@@ -12,8 +12,9 @@ fast   the impedance method (model/impedance.py): ``BodyModel.frf_all`` on a bui
 Cases: one subject (us-50th-male, Model 3) at the standard protocol's 37 frequencies and at a
 dense grid (2000 frequencies, 0.5-80 Hz); a batch of 200 perturbed subjects (every
 measurement and the mass scaled by ±5 %, uniformly at random; 200 is the prediction band's
-default) at the 37 frequencies and at 400 frequencies. Each time is the best of interleaved
-repeats (naive and fast alternate, so load on a shared machine hits both alike). The largest
+default) at the 37 frequencies and at 400 frequencies. Each time is the best of repeated
+calls, warm (as timeit measures); the methods take turns in rounds of 5 calls, so load on a
+shared machine hits them alike. The largest
 relative difference of the fast result to the direct solve is printed beside (target 1e-9).
 
 Run: python benchmarks/bench_model.py
@@ -47,14 +48,18 @@ def naive(M, K, C, freqs):
     return out
 
 
-def interleaved(fns, repeat):
-    """Best time (s) of each function, the functions called in turn ``repeat`` times."""
+def interleaved(fns, repeat, inner=5):
+    """Best time (s) of each function: ``repeat`` rounds, each calling every function ``inner``
+    times in a row (a function's first call after another's runs with cold caches: the best of
+    the row is its warm time, as timeit measures; the rounds spread the machine's load over
+    all functions alike)."""
     best = [np.inf] * len(fns)
     for _ in range(repeat):
         for i, fn in enumerate(fns):
-            t0 = time.perf_counter()
-            fn()
-            best[i] = min(best[i], time.perf_counter() - t0)
+            for _ in range(inner):
+                t0 = time.perf_counter()
+                fn()
+                best[i] = min(best[i], time.perf_counter() - t0)
     return best
 
 
@@ -113,7 +118,7 @@ def batch(models, freqs, label, repeat):
     def fast():
         return impedance.transmissibility(masses, springs, dashpots, freqs)
 
-    t_naive, t_fast = interleaved([naive_all, fast], repeat)
+    t_naive, t_fast = interleaved([naive_all, fast], repeat, inner=1)   # long calls
     T = fast()
     rel = max(max_rel(T[i], relative_response_direct(*mats[i], freqs))
               for i in range(0, len(models), max(1, len(models) // 20)))
@@ -133,8 +138,8 @@ def main() -> int:
     protocol = np.asarray(load_protocol("standard").frequencies_hz)
     dense = np.linspace(0.5, 80.0, 2000)
     ratios = {}
-    ratios["single, 37"] = one_subject(subject, protocol, "standard protocol", 200)
-    ratios["single, 2000"] = one_subject(subject, dense, "dense grid", 10)
+    ratios["single, 37"] = one_subject(subject, protocol, "standard protocol", 60)
+    ratios["single, 2000"] = one_subject(subject, dense, "dense grid", 4)
     models, rejected = perturbed(subject, 200, np.random.default_rng(0))
     print(f"({rejected} perturbed draws refused as geometrically impossible)")
     ratios["batch 200, 37"] = batch(models, protocol, "standard protocol", 3)
