@@ -113,8 +113,9 @@ class BodyModel:
         or "direct" (a 13 x 13 solve per frequency, the reference)."""
         f = np.asarray(freq_hz, dtype=float)
         if method == "impedance":
-            T = impedance.response(self.frf_coefficients, f)
-            return T if f.ndim == 1 else T.reshape(f.shape + (len(self.free_names),))
+            if f.ndim == 1:
+                return impedance.response(self.frf_coefficients, f)
+            return impedance.response(self.frf_coefficients, f).reshape(f.shape + (13,))
         if method == "direct":
             return relative_response_direct(self.mass_kg, self.stiffness_N_per_m,
                                             self.damping_N_s_per_m, f)

@@ -10,11 +10,17 @@ stiffness seen from its parent, ``Z_p ← Z_p − k*² / Z_i`` with ``k* = k + j
 
 Speed: the masses are taken level by level (all nodes at one depth from the root LT together:
 CT RUL LUL, then UT RLL LLL, then N RUA LUA, then H RLA LLA), so one elimination or
-substitution step is one numpy operation on a (…, 3, F) slice, vectorised over the frequencies
-and over a batch of subjects: about 40 numpy calls per evaluation whatever the number of
-frequencies. :data:`TREE` is that plan, computed once from SPRING_TABLE; callers that evaluate
-one model many times keep its arrays in tree order (:func:`tree_order`) and call
-:func:`transmissibility_ordered`, which skips the reordering.
+substitution step is one numpy operation on a (3, …, F) block, vectorised over the frequencies
+and over a batch of subjects: about 30 numpy calls per evaluation whatever the number of
+frequencies. What does not depend on frequency is :func:`coefficients` (the factors of 1, s,
+s² of every k* and Z, in blocks of three rows, one per level), which one product with the
+powers of s (:func:`powers_of_s`) turns into the values at every frequency; a model keeps it
+(``BodyModel.frf_coefficients``), the damping fit keeps the masses' and springs' part
+(:func:`fixed_coefficients`, :func:`coefficients_of_dashpots`). Large batches are evaluated in
+cache-sized blocks (:data:`BLOCK_POINTS`). :data:`TREE` is the plan, computed once from
+SPRING_TABLE and checked against the tree the evaluation is written for. At the protocol's 37
+frequencies one call costs about as much as two solves of the 13 x 13 system (Python's and
+numpy's per-call overhead, not arithmetic: benchmarks/bench_model.py).
 
 Accuracy: tested against the 13 x 13 direct solve (tests/test_model_fast.py) to 1e-9 relative
 for every output of Models 1, 3 and 4, and against a 40-digit reference; only Model 2's
@@ -122,8 +128,6 @@ def _plan() -> Tree:
 
 
 TREE = _plan()
-_NODES = np.array(TREE.nodes)
-_SPRINGS = np.array(TREE.springs)
 _N = len(TREE.nodes)
 
 
@@ -248,9 +252,9 @@ def response(coef, freq_hz) -> np.ndarray:
 
 
 #: points (subjects x frequencies) evaluated per block: the working arrays of a block stay in
-#: the processor's cache (a batch of 200 subjects x 400 frequencies in blocks runs 3x faster
-#: than in one piece)
-BLOCK_POINTS = 4096
+#: the processor's cache (measured on the project's 2 cores: 200 subjects x 37 frequencies in
+#: blocks of 1024 points 1.8 ms, in blocks of 4096 4.4 ms, in one piece 2.6 ms)
+BLOCK_POINTS = 1024
 
 
 def response_at(coef, powers) -> np.ndarray:
