@@ -102,6 +102,9 @@ def main() -> int:
         noise = [ln for ln in (proc.stdout + proc.stderr).splitlines()
                  if "Bad data" in ln or "WARNING" in ln or ln.startswith("can.")]
         print(f"library log lines on the console: {len(noise)}")
+        faults = [e.message for e in rec.events if e.kind == "fault"]
+        print(f"the session said the rig fell behind: {len(said)} time(s); fault events: "
+              f"{len(faults)}{' (' + faults[0] + ')' if faults else ''}")
     return 0
 
 
