@@ -56,8 +56,9 @@ class Acquisition:
     """Time-aligned blocks of feet and head acceleration (m/s²) from a python-can bus.
 
     One consumer thread calls read_block/newest_sample (not thread-safe among themselves);
-    frames queue up between calls, so read continuously while streaming (about 13 k frames
-    per second at 20x real time pile up otherwise).
+    frames queue up between calls (a receive thread on hardware; on the simulated rig's clock,
+    ``TimePolicy.consumer_paces``, the socket holds them and the rig waits for the consumer), so
+    read continuously while streaming (about 13 k frames per second at 20x real time).
 
     ``bus_kwargs`` go to ``can.Bus`` as they are (interface, channel, bitrate, ...); ``nodes``
     maps role ("feet", "head") to :class:`daq.config.NodeConfig`; ``sample_rate_hz`` is the

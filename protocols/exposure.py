@@ -157,6 +157,46 @@ def combine_today(summaries: Iterable[Any]) -> tuple[float, float]:
     return combine_a8(p[0] for p in pairs), combine_vdv(p[1] for p in pairs)
 
 
+class _SosBlocks:
+    """The cascade of second-order sections ``sos`` on blocks of ``n`` samples by matrix
+    products, ``y = O z + T x``, ``z' = Φ z + Γ x``, whose state ``z`` is exactly sosfilt's
+    ``zi`` (direct form II transposed, section by section; ``zi.reshape(-1)``), so a block of
+    another length goes through sosfilt with the same state. Equal to sosfilt to rounding
+    (tested); one block of 100 samples costs about a tenth of a sosfilt call, whose Python
+    overhead dominates at that size."""
+
+    def __init__(self, sos: np.ndarray, n: int):
+        k = sos.shape[0]
+        m = 2 * k
+        A, B = np.zeros((m, m)), np.zeros(m)
+        cu, du = np.zeros(m), 1.0              # a section's input in terms of (z, x)
+        for j in range(k):
+            b0, b1, b2, _a0, a1, a2 = sos[j]
+            i1, i2 = 2 * j, 2 * j + 1
+            cy, dy = b0 * cu, b0 * du          # y = b0 u + z1
+            cy[i1] += 1.0
+            A[i1], B[i1] = b1 * cu - a1 * cy, b1 * du - a1 * dy     # z1' = b1 u - a1 y + z2
+            A[i1, i2] += 1.0
+            A[i2], B[i2] = b2 * cu - a2 * cy, b2 * du - a2 * dy     # z2' = b2 u - a2 y
+            cu, du = cy, dy
+        C, D = cu, du
+        powers = [np.eye(m)]
+        for _ in range(n):
+            powers.append(A @ powers[-1])
+        h = np.array([D] + [C @ powers[i] @ B for i in range(n - 1)])   # impulse response
+        idx = np.arange(n)
+        lag = idx[:, None] - idx[None, :]
+        self.n = n
+        self.O = np.stack([C @ powers[i] for i in range(n)])
+        self.T = np.where(lag >= 0, h[np.clip(lag, 0, n - 1)], 0.0)
+        self.Phi = powers[n]
+        self.Gamma = np.stack([powers[n - 1 - j] @ B for j in range(n)], axis=1)
+
+    def filter(self, x: np.ndarray, zi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        z = zi.reshape(-1)
+        return self.O @ z + self.T @ x, (self.Phi @ z + self.Gamma @ x).reshape(zi.shape)
+
+
 class ExposureMeter:
     """A session's exposure from its feet (platform) signal, block by block (live) or at once
     (after the fact: :func:`exposure_of_signal`); both give the same figures.
@@ -180,6 +220,7 @@ class ExposureMeter:
         self.limits = tuple(math.nan if limits is None else _get(limits, n) for n in LIMIT_FIELDS)
         self.sos = wk_sos(self.fs)
         self.zi = np.zeros((self.sos.shape[0], 2))     # filter at rest before the session
+        self._blocks: _SosBlocks | None = None          # the engine's block size, by products
         self.sum2 = 0.0            # ∫a_w² dt over the samples filtered so far, m²/s³
         self.sum4 = 0.0            # ∫a_w⁴ dt, m⁴/s⁷
         self.motion_s = 0.0        # time with the drive on, s
@@ -207,7 +248,12 @@ class ExposureMeter:
         self._last_valid, self._open_gap = float(x[last]), x.size - 1 - last
 
     def _integrate(self, x: np.ndarray, commit: bool) -> tuple[float, float]:
-        y, zi = _signal().sosfilt(self.sos, x, zi=self.zi)
+        if commit and self._blocks is None and 32 <= x.size <= 256:
+            self._blocks = _SosBlocks(self.sos, x.size)    # the first block's size: the engine's
+        if self._blocks is not None and x.size == self._blocks.n:
+            y, zi = self._blocks.filter(x, self.zi)
+        else:
+            y, zi = _signal().sosfilt(self.sos, x, zi=self.zi)
         s2 = self.sum2 + float(np.dot(y, y)) / self.fs
         s4 = self.sum4 + float(np.sum(y ** 4)) / self.fs
         if commit:

@@ -182,3 +182,24 @@ def test_combine_today_takes_records_pairs_and_mappings():
     assert a8_day == pytest.approx(0.5)
     assert vdv_day == pytest.approx((4.0 ** 4 + 3.0 ** 4 + 2.0 ** 4) ** 0.25)
     assert combine_today([]) == (0.0, 0.0)
+
+
+def test_meter_block_products_equal_sosfilt():
+    """The live meter filters the engine's blocks by matrix products whose state is sosfilt's
+    zi: blocks of 100 (products), one of 37 in between (sosfilt with the same state), equal to
+    sosfilt over the whole signal to rounding."""
+    from scipy import signal as sig
+    from protocols.exposure import _SosBlocks, wk_sos
+    fs = 1000.0
+    sos = wk_sos(fs)
+    x = np.random.default_rng(5).normal(size=2037) * 3.0
+    blocks = _SosBlocks(sos, 100)
+    zi = np.zeros((sos.shape[0], 2))
+    out = []
+    for a, b in [(0, 1000), (1000, 1037), (1037, 2037)]:
+        for i in range(a, b, 100 if b - a >= 100 else b - a):
+            seg = x[i:min(i + 100, b)]
+            y, zi = (blocks.filter(seg, zi) if seg.size == 100 else sig.sosfilt(sos, seg, zi=zi))
+            out.append(y)
+    want = sig.sosfilt(sos, x)
+    np.testing.assert_allclose(np.concatenate(out), want, rtol=0, atol=1e-11 * np.abs(want).max())

@@ -52,10 +52,10 @@ def run(args) -> int:
         done.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
-    # the rig's clock and serial threads answer within 0.5 ms while its physics thread computes
+    # the rig's clock and serial threads answer within 0.2 ms while its physics thread computes
     # a batch (Python's default hand-over of the interpreter lock is 5 ms: at --speed 50 that
     # would be 0.25 s of rig time per answer)
-    sys.setswitchinterval(0.0005)
+    sys.setswitchinterval(0.0002)
     rig = SimRig(subject=args.subject, speed=speed, seed=args.seed, faults=faults,
                  sample_rate_hz=args.sample_rate_hz, variant=args.variant, snr_db=args.snr_db,
                  can_transport=args.can_transport, enable_line=args.enable_line)
