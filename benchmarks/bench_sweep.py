@@ -172,6 +172,13 @@ def report(rec, a, wall: float, sim_subject: str, said: str = "") -> None:
         ex = rec.end.exposure
         print(f"subject's exposure of the session: VDV {ex.vdv_m_s175:.2f} m/s^1.75, A(8) "
               f"{ex.a8_m_s2:.3f} m/s², a_w {ex.aw_m_s2_rms:.3f} m/s² rms over {ex.motion_s:.1f} s")
+    # the issue-12 figures in one line (the goals: <= 1.2x, >= 80 %, <= 1 %)
+    ratio = motion / max(settled + measured, 1e-9)
+    low = st["frequency_hz"] < 5.0
+    print(f"landing (issue 12): motion/(settle+measure) {ratio:.2f} (goal <= 1.2), landed with no "
+          f"update {landed:.0f} % (goal >= 80 %), level error max {worst_err:.2f} % (goal <= 1 %); "
+          f"level control below 5 Hz {float(np.nansum(per_step[low])):.1f} s, from 5 Hz "
+          f"{float(np.nansum(per_step[~low])):.1f} s")
 
 
 if __name__ == "__main__":

@@ -201,7 +201,24 @@ class Drive:
         (at most the slew's time plus ``ramp_timeout_s``), then catch up (``catch_up`` False:
         the caller sends its next command first and catches up after it)."""
         v = float(v)
-        slew = self._slew_for(v)
+        now = max(self.drive, self.high_v_peak)
+        if v > now:
+            # a raise ends slowly: the platform's response lags a ramp's envelope, and where a
+            # ramp stops the level rings past its end by about the slew x the mode's time
+            # constant (near the body's resonance on the simulated rig ~4 % of the level after
+            # an 8-cycle ramp, whatever its size). So a large raise goes at the slew to
+            # glide_dip below v, and the last part at 1 / final_slew_factor of it (2): the ringing
+            # of the first stays below v, that of the last within the tolerance
+            low = v * (1.0 - self.opt.glide_dip)
+            if low > now:
+                self._ramp(low, phase, catch_up=False)
+            self._ramp(v, phase, catch_up, final=True)
+        else:
+            self._ramp(v, phase, catch_up)
+
+    def _ramp(self, v: float, phase: Phase, catch_up: bool, final: bool = False) -> None:
+        """One ramp to ``v`` V peak at the slew of :meth:`_slew_for` (see :meth:`set_drive`)."""
+        slew = self._slew_for(v, final)
         ramp_s = max(abs(v - self.drive), abs(v - self.high_v_peak)) / slew
         self.set_phase(phase)
         self.ex.set_amplitude(v)
@@ -212,7 +229,7 @@ class Drive:
         if catch_up:
             self.catch_up()
 
-    def _slew_for(self, v: float) -> float:
+    def _slew_for(self, v: float, final: bool = False) -> float:
         """Slew for a change to ``v`` (V/s): the protocol's ramp rate, but a full-scale change
         takes at least ``ramp_cycles`` cycles of the frequency (a change by a fraction x of
         the drive, x * ramp_cycles). A change faster than that rings the rig's and the body's
@@ -222,6 +239,8 @@ class Drive:
         if self.freq > 0:
             slew = min(slew, max(v, self.drive, self.high_v_peak) * self.freq
                        / self.opt.ramp_cycles)
+            if final:
+                slew /= self.opt.final_slew_factor
         slew = max(slew, 0.01)
         if abs(slew - self.slew) > 1e-6 * slew:
             self.ex.set_slew(slew)
@@ -241,16 +260,21 @@ class Drive:
 
     def move_to(self, frequency_hz: float, v: float) -> None:
         """Go to a new frequency and drive without ever exceeding the predicted level: lower the
-        drive before a frequency change (the change is sent once the controller reports the
-        ramp down ended), raise it after (the raise is sent right after the change: the
-        controller takes them in order). One catch-up at the end: the samples read before it
-        are the previous settings', so none is taken for the new step's."""
+        drive before a frequency change to ``glide_dip`` below the new drive (the change is
+        sent once the controller reports the ramp down ended), raise it after (sent right
+        after the change: the controller takes them in order). The change itself is
+        phase-continuous, but the old steady state is not the new one: the lightly damped
+        modes ring (on the simulated rig up to 6.5 % above the level at once, near the body's
+        modes and the loaded platform's), so the level is reached from below. One catch-up at
+        the end: the samples read before it are the previous settings', so none is taken for
+        the new step's."""
         self.set_phase(Phase.RAMP)
         if not self.output_is_on:
             self.output_on(frequency_hz, v)
             return
-        if v < self.drive:
-            self.set_drive(v, catch_up=False)
+        dip = self.opt.glide_dip if frequency_hz != self.freq else 0.0
+        if v * (1.0 - dip) < self.drive:
+            self.set_drive(v * (1.0 - dip), catch_up=False)
         self.ex.set_frequency(frequency_hz)
         self.freq = frequency_hz
         if v > self.drive:

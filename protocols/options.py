@@ -30,6 +30,9 @@ class EngineOptions:
     fit_max_windows: int = 3           # windows agreeing within this, at most this many
     fit_wait_wall_s: float = 0.3       # wait this long (wall) for a running gain fit, at most
     ramp_timeout_s: float = 2.0        # a ramp may take this much longer than slew predicts
+    glide_dip: float = 0.1             # a frequency change with the drive on, and a large
+                                       # raise, end this fraction below the new drive first
+    final_slew_factor: float = 2.0     # the last glide_dip of a raise at 1/this of the slew
     ramp_cycles: float = 8.0           # a full-scale drive change takes at least this many cycles
     uncertainty_check_s: float = 0.5   # re-estimate the dwell's uncertainty this often
     stop_timeout_wall_s: float = 2.0   # emergency stop: give up verifying after this wall time

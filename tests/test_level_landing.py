@@ -137,3 +137,58 @@ def test_large_frequency_jump_lands_with_slew_rule_and_no_overshoot(tmp_path):
     assert all(s.level_control_s >= 0 for s in steps)
     total = sum(s.settle_s + s.measure_s + s.level_control_s for s in steps)
     assert total <= end.exposure.motion_s + 1e-6
+
+
+def test_large_frequency_jump_on_the_simulated_rig_keeps_the_slew_rule_and_the_limits(
+        tmp_path, monkeypatch):
+    """Through the real drivers on the simulated rig (transients, the loaded platform's mode):
+    5 and 6 Hz (the body's resonance, ~3.9 and ~2.9 V), then 40 Hz (~1.2 V): every drive change the
+    controller was sent keeps the 8-cycle slew rule at the frequency it was sent at, the feet
+    never pass target x (1 + tolerance) by more than the sensors' noise, the head stays within
+    its limit, and every step's level over its measurement is within 1 %."""
+    from daq.exciter import ExciterController
+    from sinks.reader import read_recording
+    from support.engine_harness import run_in_process, tiny_protocol
+
+    sent: list[tuple[str, float]] = []
+    for name in ("set_frequency", "set_amplitude", "set_slew"):
+        original = getattr(ExciterController, name)
+
+        def logged(self, value, _original=original, _name=name):
+            sent.append((_name, float(value)))
+            return _original(self, value)
+        monkeypatch.setattr(ExciterController, name, logged)
+    path = tiny_protocol(tmp_path, freqs=(5.0, 6.0, 40.0), rest_after=10)
+    out = run_in_process(tmp_path, path, speed=50.0)
+    assert out.ended.status == "completed", out.ended.reason
+    prot = load_protocol(path)
+    target, tol = prot.level_m_s2_peak, prot.level_tolerance
+    freq, slew, volt, changes = 0.0, prot.ramp_rate_v_per_s, 0.0, 0
+    for name, value in sent:
+        if name == "set_frequency":
+            freq = value
+        elif name == "set_slew":
+            slew = value
+        elif value != volt:
+            if freq > 0:
+                assert slew <= max(value, volt) * freq / 8.0 * (1 + 1e-6) + 0.01, (value, slew, freq)
+            changes += 1
+            volt = value
+    assert changes >= 3
+    rec = read_recording(out.path, load_raw=True)
+    assert list(rec.steps["frequency_hz"]) == [5.0, 6.0, 40.0]
+    assert np.all(np.abs(rec.steps["level_error_fraction"]) <= 0.01)
+    # the level on the way (sine fits over 2 cycles, every cycle, at the frequency sent then)
+    from protocols.estimate import fit_amplitude
+    fs, levels = rec.sample_rate_hz, []
+    f_col, feet = rec.frequency_hz, rec.feet_m_s2
+    k = 0
+    while k < len(feet):
+        f = float(f_col[k])
+        n = int(round(2 * fs / f)) if f > 0 else int(fs // 10)
+        if f > 0 and k + n <= len(feet) and np.all(f_col[k:k + n] == f):
+            levels.append(fit_amplitude(feet[k:k + n], fs, f))
+        k += max(1, n // 2)
+    assert len(levels) > 100
+    assert max(levels) <= target * (1 + tol) * 1.005, max(levels)     # fit noise 0.5 %
+    assert np.nanmax(np.abs(rec.head_m_s2)) <= prot.limits.head_m_s2_peak
