@@ -46,6 +46,7 @@ NODE_MESSAGES = {"feet": "FEET_ACCEL", "head": "HEAD_ACCEL"}
 BLOCK = 15                  # samples per physics block (15 ms at 1 kHz)
 MAX_BATCH_BLOCKS = 40       # blocks computed per wake-up at most
 MIN_WAKE_S = 0.004          # wall time between wake-ups at least (batches blocks at high speed)
+CATCH_UP_WALL_S = 0.05      # pace a rig held by its consumer may make up afterwards, wall s
 FREE_MAX_SPEED = 1000.0     # --speed max while no consumer holds the clock (nodes idle)
 CAN_TRANSPORTS = ("socketcand", "slcan")
 ENABLE_LINES = ("rts", "dtr", "none")   # the modem line wired to the amplifier's inhibit input
@@ -380,10 +381,16 @@ class SimRig:
                     self._wake.clear()
                     if self._limit() == limit:
                         self._wake.wait(0.02)
-                    held = time.monotonic() - t_held
-                    if math.isfinite(self.speed):
-                        self.lag_s += held * self.speed
-                    wall0, s0 = time.monotonic(), self.sample   # no burst after a hold
+                    # after a hold the rig may make up at most CATCH_UP_WALL_S of its pace
+                    # (always within the consumer's hold); what it is behind beyond that is lost
+                    now = time.monotonic()
+                    if not math.isfinite(self.speed):        # max: only the hold paces it
+                        wall0, s0 = now, self.sample
+                        continue
+                    behind_s = (s0 + (now - wall0) * rate - self.sample) / rate
+                    if behind_s > CATCH_UP_WALL_S:
+                        self.lag_s += (behind_s - CATCH_UP_WALL_S) * self.speed
+                        wall0, s0 = now - CATCH_UP_WALL_S, self.sample
                     continue
                 wait = (self.sample + BLOCK - due) / rate
                 self._stop.wait(min(max(wait, MIN_WAKE_S), 0.02))
