@@ -132,7 +132,9 @@ class TimePolicy(abc.ABC):
 
     def now_sample(self) -> int | None:
         """The node sample index the rig produces next (its 'now'), if the rig can say; None
-        on hardware (there the newest sample received is the best estimate)."""
+        on hardware (there the newest sample received is the best estimate). On the simulated
+        rig: exact as of the last block asked for (``consumed``), or of this call after a
+        command (``commanded``); so it may be below what has arrived since (take the later)."""
         return None
 
     def achieved(self) -> str | None:

@@ -377,7 +377,6 @@ class SimRig:
             nblocks = (due - self.sample) // BLOCK
             if nblocks <= 0:
                 if limit is not None and limit - self.sample < BLOCK:   # held by the consumer
-                    t_held = time.monotonic()
                     self._wake.clear()
                     if self._limit() == limit:
                         self._wake.wait(0.02)

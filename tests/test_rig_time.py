@@ -186,7 +186,9 @@ def test_speed_max_runs_only_as_far_as_the_consumer_reads(sim):
             blk = acq.read_block(100)                        # 10 s of rig time
         wall = time.monotonic() - t0
         read_s = (blk.first_sample + 100) / 1000
-        ahead = rig.time.now_sample() / 1000 - read_s
+        # the rig's 'now' as the engine sees it (the clock's as of the last block asked for,
+        # or what has arrived, whichever is later)
+        ahead = (acq.newest_sample() + 1) / 1000 - read_s
         assert 0 <= ahead <= 0.1 + LEAD_S + 0.03
         before = s.rig_time_s
         time.sleep(0.3)                                      # the consumer looks away
