@@ -110,8 +110,10 @@ class EmergencyStop:
                        f"fault was detected", drive_off_s=took, verified=True,
                        abort_error=str(abort_error or ""))
         else:
+            stopper = ("drive-enable line or controller watchdog" if self.ex.enable_line != "none"
+                       else "controller watchdog")
             seen = (f"; the feet signal went quiet {observed:.2f} s rig time after the fault "
-                    "(controller watchdog)" if observed is not None else
+                    f"({stopper})" if observed is not None else
                     "; the platform was NOT seen to stop")
             event("abort", f"DRIVE OFF NOT VERIFIED: the exciter controller does not answer "
                   f"({last_error or abort_error}){seen}. Press the E-stop and check the rig!",

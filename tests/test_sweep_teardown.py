@@ -28,6 +28,9 @@ def test_controller_silent_mid_sweep_aborts_with_one_line_no_traceback(tmp_path)
     assert faults and "DeviceTimeout" in faults[0].message
     # the drive did stop: the controller's own watchdog ended the motion (seen on the feet)
     assert any(e.kind == "abort" and "went quiet" in e.message for e in rec.events)
+    # wbv sweep's simulated rig is wired with a drive-enable line: the event names it as a stopper
+    assert any(e.kind == "abort" and "(drive-enable line or controller watchdog)" in e.message
+               for e in rec.events)
 
 
 @pytest.mark.timeout(120)

@@ -30,6 +30,8 @@ def default_t(f: float) -> complex:
 
 
 class FakeExciter:
+    enable_line = "none"          # no drive-enable line wired (protocols.interfaces)
+
     def __init__(self, rig: "FakeRig"):
         self.rig = rig
         self.freq, self.target, self.actual, self.slew = 10.0, 0.0, 0.0, 2.0
