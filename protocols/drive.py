@@ -17,7 +17,6 @@ Units: V peak, V/s, Hz, s of rig time, m/s².
 from __future__ import annotations
 
 import math
-import threading
 from typing import Callable, Sequence
 
 import numpy as np
@@ -36,20 +35,22 @@ from protocols.safety import BlockContext, Condition, OperatorAbort, SafetyFault
 class StopRequest:
     """A stop asked from outside the block loop (an operator, a signal handler, another thread):
     the loop raises :class:`OperatorAbort` at its next block. Setting it only sets a flag, so it
-    is safe in a signal handler."""
+    is safe in a signal handler: a plain attribute, no lock (a handler that takes a lock the
+    interrupted main thread holds, e.g. a ``threading.Event``'s inside a nested second signal,
+    deadlocks the process)."""
 
     def __init__(self) -> None:
-        self._flag = threading.Event()
+        self._set = False
         self.reason = "operator stop"
         self.interrupted = False          # Ctrl-C rather than an operator's stop
 
     def request(self, why: str, *, interrupt: bool = False) -> None:
         self.reason = why
         self.interrupted = self.interrupted or interrupt
-        self._flag.set()
+        self._set = True
 
     def is_set(self) -> bool:
-        return self._flag.is_set()
+        return self._set
 
 
 class Drive:

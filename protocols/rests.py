@@ -9,7 +9,6 @@ is never replayed. Units: s of rig time.
 """
 from __future__ import annotations
 
-import threading
 
 from protocols.drive import Drive
 from protocols.emitter import Emitter
@@ -30,22 +29,23 @@ class Operator:
 
 
 class PauseRequest:
-    """Pause at the next step boundary until resumed (thread- and signal-safe flags)."""
+    """Pause at the next step boundary until resumed: a plain attribute, no lock, so it is
+    safe in a signal handler (see :class:`protocols.drive.StopRequest`) and between threads."""
 
     def __init__(self) -> None:
-        self._flag = threading.Event()
+        self._set = False
 
     def request(self) -> None:
-        self._flag.set()
+        self._set = True
 
     def resume(self) -> None:
-        self._flag.clear()
+        self._set = False
 
     def toggle(self) -> None:
-        (self.resume if self._flag.is_set() else self.request)()
+        self._set = not self._set
 
     def is_set(self) -> bool:
-        return self._flag.is_set()
+        return self._set
 
 
 class Rests:

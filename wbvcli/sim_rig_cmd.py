@@ -4,7 +4,7 @@ from __future__ import annotations
 import json
 import signal
 import sys
-import threading
+import time
 
 from wbvcli.errors import UserInputError
 
@@ -46,10 +46,13 @@ def run(args) -> int:
     except SimRigError:
         raise UserInputError(f"--speed: must be a number > 0 and <= 1000, or max (got {args.speed})") from None
     faults = [parse_fault(f) for f in args.fault]          # all user input checked before the rig
-    done = threading.Event()
+    stop: list[int] = []
 
     def on_signal(signum, frame):
-        done.set()
+        # only a list append, no lock: a handler that sets a threading.Event can deadlock when a
+        # second signal lands inside the first one's set() (the Event's lock is not reentrant);
+        # that left simulated rigs running forever after their sweep was killed
+        stop.append(signum)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     # the rig's clock and serial threads answer within 0.2 ms while its physics thread computes
@@ -63,7 +66,8 @@ def run(args) -> int:
         ann = rig.start()
         sys.stdout.write(json.dumps(ann) + "\n")
         sys.stdout.flush()
-        while not done.wait(0.2):
+        while not stop:
+            time.sleep(0.05)
             if rig.failed is not None:
                 print(f"wbv: sim-rig stopped: {type(rig.failed).__name__}: {rig.failed}", file=sys.stderr)
                 return 1
