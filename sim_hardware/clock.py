@@ -14,6 +14,7 @@ import threading
 from typing import Callable
 
 from daq import timing as T
+from sim_hardware.loopback import listen_on_loopback
 
 
 class ClockService:
@@ -23,11 +24,7 @@ class ClockService:
     def __init__(self, now: Callable[[], tuple[int, int, float]], on_change: Callable[[], None]):
         self.now = now
         self.on_change = on_change
-        self._listen = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self._listen.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self._listen.bind(("127.0.0.1", 0))
-        self._listen.listen(8)
-        self.port = self._listen.getsockname()[1]
+        self._listen, self.port = listen_on_loopback(8)
         self._holds: dict[socket.socket, int] = {}
         self._bufs: dict[socket.socket, bytes] = {}
         self._wake_r, self._wake_w = socket.socketpair()

@@ -23,6 +23,7 @@ import tty
 from typing import Callable
 
 from serial import rfc2217
+from sim_hardware.loopback import listen_on_loopback
 
 
 class ModemLines:
@@ -76,11 +77,7 @@ class Rfc2217Port:
     def __init__(self, device_path: str, on_lines: Callable[[bool, bool], None]):
         self.device_path = device_path
         self.on_lines = on_lines
-        self._listen = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self._listen.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self._listen.bind(("127.0.0.1", 0))
-        self._listen.listen(1)
-        self.port = self._listen.getsockname()[1]
+        self._listen, self.port = listen_on_loopback(1)
         self.url = f"rfc2217://127.0.0.1:{self.port}"
         self._stop_r, self._stop_w = os.pipe()
         self._busy = False

@@ -28,6 +28,7 @@ import traceback
 from typing import Callable
 
 import numpy as np
+from sim_hardware.loopback import listen_on_loopback
 
 GRACE_AFTER_RAWMODE_S = 0.2   # python-can's handshake reads "< ok >" with one recv(256): no
                               # frames until then, or until the client sends its first message
@@ -116,12 +117,8 @@ class SocketcandServer:
         self.channel = channel
         self.on_frame = on_frame
         self.max_pending = max_pending_bytes
-        self._listen = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self._listen.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self._listen.bind(("127.0.0.1", 0))
-        self._listen.listen(8)
+        self._listen, self.port = listen_on_loopback(8)
         self._listen.setblocking(False)
-        self.port = self._listen.getsockname()[1]
         self._clients: list[_Client] = []
         self._lock = threading.Lock()
         self._wake_r, self._wake_w = socket.socketpair()
