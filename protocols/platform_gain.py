@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import threading
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -48,10 +49,33 @@ _STARTS = ((50.0, 0.0, 0.0, 1.0, 1.0), (50.0, 3e4, 300.0, 1.0, 1.0),
            (200.0, 1e5, 1e3, 1.0, 1.0), (20.0, 1e4, 100.0, 1.0, 1.0))
 
 
-class PlatformGain:
-    """Converged points (frequency Hz -> V per m/s² peak) and the prediction from them."""
+@dataclass(frozen=True)
+class PlatformPrior:
+    """The empty platform's dynamics referred to the platform (the rig's exciter, lever and
+    platform without a subject), from an empty-platform calibration (the rig file's
+    ``[platform]`` table): what the physical form's ``M``, ``k``, ``c`` and ``1/s`` are before
+    any step has been measured.
 
-    def __init__(self, apparent_mass_kg: Callable[[float], complex] | None = None):
+    moving_mass_kg: moving mass, kg; stiffness_N_per_m: suspension stiffness, N/m;
+    damping_N_s_per_m: viscous damping, N s/m; force_per_volt_N: platform force per volt of
+    drive in the amplifier's linear range, N/V; relative_uncertainty: one standard deviation of
+    each, as a fraction of it.
+    """
+
+    moving_mass_kg: float
+    stiffness_N_per_m: float
+    damping_N_s_per_m: float
+    force_per_volt_N: float
+    relative_uncertainty: float = 0.05
+
+
+class PlatformGain:
+    """Converged points (frequency Hz -> V per m/s² peak) and the prediction from them.
+    ``platform``: the empty platform's calibration, when the rig file gives one."""
+
+    def __init__(self, apparent_mass_kg: Callable[[float], complex] | None = None,
+                 platform: PlatformPrior | None = None):
+        self.platform = platform
         self.memory = GainMemory()
         self.errors: list[float] = []       # realised prediction errors (predicted / actual - 1)
         self._grid = self._mass = None
