@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,7 +22,7 @@ from tomlfields import FieldError, Spec, Table, loads, names, read_text, spec
 ROLES = ("feet", "head")
 #: the keys of the simulated rig's announcement that RigConfig.from_announcement reads
 ANNOUNCEMENT_KEYS = ("serial_port", "serial_url", "enable_line", "can", "dbc", "nodes", "limits",
-                     "identity", "clock")
+                     "platform", "identity", "clock")
 ENABLE_LINES = ("rts", "dtr", "none")    # exciter.enable_line (the drive-enable line)
 _CAN_INTERFACES = None  # filled lazily from python-can
 
@@ -78,12 +79,30 @@ class RigLimits:
 
 
 @dataclass(frozen=True)
+class PlatformCalibration:
+    """The empty platform's dynamics referred to the platform (exciter, lever and platform, no
+    subject), from an empty-platform calibration ([platform] in the rig file; docs/hardware.md,
+    "Empty-platform calibration"): ``M a = (force_per_volt_N) V - k x - c v`` in the amplifier's
+    linear range. The level control predicts each step's drive from it and the subject model
+    (``protocols.platform_gain``) before any step has been measured."""
+
+    moving_mass_kg: float = spec(gt=0.0, le=1e4)              # moving mass at the platform, kg
+    stiffness_N_per_m: float = spec(ge=0.0, le=1e8)          # suspension stiffness, N/m
+    damping_N_s_per_m: float = spec(ge=0.0, le=1e6)          # viscous damping, N s/m
+    force_per_volt_N: float = spec(gt=0.0, le=1e6)           # platform force per volt of drive, N/V
+    # one standard deviation of each of the four, as a fraction of it
+    relative_uncertainty: float = spec(0.05, gt=0.0, le=1.0)
+    calibration_date: str = ""        # ISO date of the calibration
+
+
+@dataclass(frozen=True)
 class RigConfig:
     exciter: ExciterConfig
     can: dict[str, Any]               # python-can Bus keyword arguments (interface, channel, ...)
     nodes: dict[str, NodeConfig]      # by role: "feet", "head"
     limits: RigLimits
     dbc_path: Path = DEFAULT_DBC
+    platform: PlatformCalibration | None = None   # the empty-platform calibration, when given
     # rig time one node may lag the other before StreamLost, s ([acquisition] in the file)
     stream_timeout_s: float = spec(0.25, gt=0.0, le=10.0)
     # bit-identical samples for this long -> SensorFault, s ([acquisition] in the file)
@@ -105,7 +124,8 @@ class RigConfig:
     @classmethod
     def from_announcement(cls, ann: dict) -> "RigConfig":
         """The simulated rig's announcement (``serial_port``, ``serial_url``, ``enable_line``,
-        ``can``, ``dbc``, ``nodes``, ``limits``, ``identity``, ``clock``) as a RigConfig; extra CAN keys pass through to python-can."""
+        ``can``, ``dbc``, ``nodes``, ``limits``, optional ``platform``, ``identity``,
+        ``clock``) as a RigConfig; extra CAN keys pass through to python-can."""
         origin = "sim-rig announcement"
         if not isinstance(ann, dict):
             raise RigConfigError(origin, "", "must be a JSON object")
@@ -127,6 +147,8 @@ class RigConfig:
                    "enable_line": line}
         data = {"name": "simulated rig", "exciter": exciter,
                 "can": dict(f.table("can").data), "nodes": nodes, "limits": f.table("limits").data}
+        if "platform" in ann:
+            data["platform"] = f.table("platform").data
         if "dbc" in ann:
             data["dbc"] = f.value("dbc", str)
         ident = ann.get("identity", "")
@@ -155,8 +177,8 @@ def load_rig_config(path: str | Path) -> RigConfig:
 
 
 def _build(f: Table, source: str, base_dir: Path | None, source_path: str = "") -> RigConfig:
-    f.only(("name", "exciter", "can", "dbc", "nodes", "limits", "acquisition", "identity",
-            "sim_clock"))
+    f.only(("name", "exciter", "can", "dbc", "nodes", "limits", "platform", "acquisition",
+            "identity", "sim_clock"))
     sim_clock = f.field(RigConfig, "sim_clock")
     if sim_clock:
         from daq.timing import parse_address  # noqa: PLC0415 - the clock's wire format lives there
@@ -193,6 +215,9 @@ def _build(f: Table, source: str, base_dir: Path | None, source_path: str = "") 
     limits = lim.build(RigLimits)
     if limits.max_frequency_hz < limits.min_frequency_hz:
         raise lim.err("max_frequency_hz", f"must be >= limits.min_frequency_hz ({limits.min_frequency_hz:g})")
+    platform = None
+    if f.has("platform"):
+        platform = _platform(f.table("platform", allowed=names(PlatformCalibration)))
     acq = f.table("acquisition", Table({}, f.file, f.error, "acquisition"),
                   allowed=("stream_timeout_s", "stuck_s"))
     dbc = f.value("dbc", str, "")
@@ -205,6 +230,7 @@ def _build(f: Table, source: str, base_dir: Path | None, source_path: str = "") 
         raise f.err("dbc", f"no such file {str(dbc_path)!r}")
     _check_messages(f, dbc_path, nodes)
     return RigConfig(exciter=exciter, can=can_kwargs, nodes=nodes, limits=limits, dbc_path=dbc_path,
+                     platform=platform,
                      stream_timeout_s=acq.field(RigConfig, "stream_timeout_s"),
                      stuck_s=acq.field(RigConfig, "stuck_s"), name=f.field(RigConfig, "name"),
                      identity=f.field(RigConfig, "identity"), source=source, source_path=source_path,
@@ -262,14 +288,32 @@ def _can(c: Table) -> dict[str, Any]:
     return out
 
 
-def _node(n: Table) -> NodeConfig:
-    cal = n.data.get("calibration_date", "")
+def _date(t: Table, k: str) -> str:
+    """An optional date field (a TOML date or "YYYY-MM-DD") as an ISO string, "" when absent."""
+    cal = t.data.get(k, "")
     if isinstance(cal, _dt.date):
-        cal = cal.isoformat()
-    elif cal:
-        cal = n.value("calibration_date", str)
+        return cal.isoformat()
+    if cal:
+        cal = t.value(k, str)
         try:
             _dt.date.fromisoformat(cal)
         except ValueError:
-            raise n.err("calibration_date", f"must be a date YYYY-MM-DD (got {cal!r})") from None
-    return n.build(NodeConfig, calibration_date=cal)
+            raise t.err(k, f"must be a date YYYY-MM-DD (got {cal!r})") from None
+    return cal
+
+
+def _node(n: Table) -> NodeConfig:
+    return n.build(NodeConfig, calibration_date=_date(n, "calibration_date"))
+
+
+def _platform(t: Table) -> PlatformCalibration:
+    """[platform]: every number finite and within its bounds; a platform whose suspension
+    and moving mass put its own resonance above the exciter's frequency range is a typo (a
+    stiffness in N/mm, a mass in g), refused with the field named."""
+    cal = t.build(PlatformCalibration, calibration_date=_date(t, "calibration_date"))
+    f0 = math.sqrt(cal.stiffness_N_per_m / cal.moving_mass_kg) / (2 * math.pi)
+    if f0 > P.FREQ_MAX_HZ:
+        raise t.err("stiffness_N_per_m", f"{cal.stiffness_N_per_m:g} N/m with "
+                    f"{cal.moving_mass_kg:g} kg puts the empty platform's resonance at "
+                    f"{f0:.0f} Hz, above the exciter's {P.FREQ_MAX_HZ:g} Hz: wrong unit?")
+    return cal

@@ -33,10 +33,11 @@ from protocols.emergency import EmergencyStop
 from protocols.emitter import Emitter, utc_now
 from protocols.estimate import estimate_step
 from protocols.exposure import ExposureMeter
-from protocols.interfaces import EngineRig, Phase
+from protocols.interfaces import EnginePlatform, EngineRig, Phase
 from protocols.level import LevelLoop
 from protocols.options import EngineOptions
 from protocols.plan import Step
+from protocols.platform_gain import PlatformPrior
 from protocols.rests import Operator, PauseRequest, Rests
 from protocols.safety import (DailyDose, OperatorAbort, SafetyFault, UnreachableStep,
                               check_ceilings, motion_conditions)
@@ -46,13 +47,23 @@ from protocols.stepper import Estimator, StepRunner, loop_check_allowance_s
 __all__ = ["EngineOptions", "Operator", "SweepEngine", "utc_now"]
 
 
+def platform_prior(cal: EnginePlatform | None) -> PlatformPrior | None:
+    """The rig's empty-platform calibration (``[platform]`` of the rig file) as the prior of
+    the drive prediction (``protocols.platform_gain``); None without one."""
+    if cal is None:
+        return None
+    return PlatformPrior(cal.moving_mass_kg, cal.stiffness_N_per_m, cal.damping_N_s_per_m,
+                         cal.force_per_volt_N, cal.relative_uncertainty)
+
+
 class SweepEngine:
     """Run ``plan[started.first_step_index:]`` on ``rig``, emitting records to ``sinks``.
 
     ``protocol``: the ``protocols.spec.Protocol`` (limits, ramp rate, max drive);
     ``predict(f_hz) -> complex``: the predicting model's transmissibility H/F;
     ``loading(f_hz) -> complex``: its apparent mass at the feet, kg (how the subject loads the
-    platform; the level control predicts each step's drive with it);
+    platform; the level control predicts each step's drive with it, and with the rig's
+    empty-platform calibration, ``rig.config.platform``, where the rig file gives one);
     ``started``: the SessionStarted record to emit (``rig_identity`` is filled in here);
     ``exposure_before``: today's earlier exposure of this subject as (A(8) m/s², VDV m/s^1.75)
     (``protocols.exposure.combine_today``); ``estimate``: the step estimator
@@ -88,7 +99,7 @@ class SweepEngine:
         self.level = LevelLoop(self.drive, options, protocol.limits, self.max_drive)
         self.steps = StepRunner(self.drive, self.level, self.emitter, self.exposure, self.plan,
                                 self.first, predict, estimate, options, self.max_drive,
-                                loading)
+                                loading, platform_prior(rig.config.platform))
         self.rests = Rests(self.drive, self.emitter, operator or Operator(), self.pause, options)
         self.emergency = EmergencyStop(self.drive, self.emitter, options,
                                        quiet_m_s2=0.05 * self.plan[self.first].level_m_s2_peak)

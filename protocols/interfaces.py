@@ -76,13 +76,25 @@ class EngineLimits(Protocol):
     max_drive_v_peak: float        # the rig's drive ceiling, V peak
 
 
+class EnginePlatform(Protocol):
+    """The empty-platform calibration (``daq.config.PlatformCalibration``): SI, at the platform."""
+
+    moving_mass_kg: float
+    stiffness_N_per_m: float
+    damping_N_s_per_m: float
+    force_per_volt_N: float
+    relative_uncertainty: float
+
+
 class EngineRigConfig(Protocol):
     limits: EngineLimits
+    platform: EnginePlatform | None   # None: the rig file has no [platform] calibration
 
 
 @runtime_checkable
 class EngineRig(Protocol):
-    """A rig: one exciter controller, one acquisition, and its configuration's limits."""
+    """A rig: one exciter controller, one acquisition, and its configuration's limits and
+    empty-platform calibration."""
 
     exciter: EngineExciter
     acquisition: EngineAcquisition

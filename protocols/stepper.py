@@ -40,7 +40,7 @@ from protocols.interfaces import Phase
 from protocols.level import LevelController, LevelLoop
 from protocols.options import EngineOptions
 from protocols.plan import Step
-from protocols.platform_gain import PlatformGain
+from protocols.platform_gain import PlatformGain, PlatformPrior
 from protocols.safety import (LoopCheckResult, SafetyFault, UnreachableStep, evaluate_loop_check,
                               loop_check_frequency)
 
@@ -65,12 +65,13 @@ class StepRunner:
     def __init__(self, drive: Drive, level: LevelLoop, emitter: Emitter, exposure: ExposureMeter,
                  plan: Sequence[Step], first: int, predict: Callable[[float], complex],
                  estimate: Estimator, options: EngineOptions, max_drive_v_peak: float,
-                 loading: Callable[[float], complex] | None = None):
+                 loading: Callable[[float], complex] | None = None,
+                 platform: PlatformPrior | None = None):
         self.drive, self.level, self.emitter, self.exposure = drive, level, emitter, exposure
         self.plan, self.first, self.predict = tuple(plan), int(first), predict
         self.estimate_fn, self.opt = estimate, options
         self.max_drive_v_peak = float(max_drive_v_peak)
-        self.gains = PlatformGain(loading)
+        self.gains = PlatformGain(loading, platform=platform)
         self.results: list[R.StepResult] = []
         self._motion_mark = 0.0           # motion time (s) at the end of the last step's window
 

@@ -177,6 +177,12 @@ class SimRig:
             "limits": {"max_drive_v_peak": p.max_drive_v_peak,
                        "max_displacement_m_peak": p.max_displacement_m_peak,
                        "platform_lever_ratio": p.lever_ratio},
+            # the empty-platform calibration a lab fills in (docs/hardware.md): the simulated
+            # platform's own dynamics referred to the platform, exact here
+            "platform": {"moving_mass_kg": p.moving_mass_kg,
+                         "stiffness_N_per_m": p.stiffness_N_per_m,
+                         "damping_N_s_per_m": p.damping_N_s_per_m,
+                         "force_per_volt_N": p.force_per_volt_N},
             "identity": self.identity,
             "clock": self._clock.address(),
         }

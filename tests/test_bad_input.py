@@ -197,6 +197,8 @@ FILES = {  # name: (keyword arguments of sweep(), words)
                                                        f"tty_baudrate = {BIG}")),
                                   ["rig.toml: can.tty_baudrate: must be <="]),
     "rig_5000_digits": (dict(rig=edit(RIG, "bitrate", HUGE)), ["rig.toml: file: is not valid TOML"]),
+    "rig_platform_mass": (dict(rig=edit(RIG, "moving_mass_kg", "-53.0")),
+                          ["rig.toml: platform.moving_mass_kg: must be > 0"]),
     "rig_not_utf8": (dict(rig=RIG.encode() + b"\nname = \"\xff\"\n"), ["rig.toml: file: is not UTF-8"]),
     "rig_binary": (dict(rig=b"\x7fELF\x02\x01\x01\x00" + bytes(range(256))),
                    ["rig.toml: file: is a binary file"]),

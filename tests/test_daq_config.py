@@ -23,6 +23,18 @@ def test_example_file_loads_with_every_field():
     assert cfg.limits.max_drive_v_peak == 4.0 and cfg.limits.platform_lever_ratio == 4.0
     assert cfg.sample_rate_hz == 1000 and cfg.stuck_samples == 200 and cfg.dbc_path == DEFAULT_DBC
     assert cfg.source == EXAMPLE.read_text() and cfg.name.startswith("WBV rig 1")
+    p = cfg.platform
+    assert (p.moving_mass_kg, p.stiffness_N_per_m, p.damping_N_s_per_m, p.force_per_volt_N,
+            p.relative_uncertainty, p.calibration_date) == (53.0, 32000.0, 300.0, 160.0, 0.05,
+                                                            "2026-03-02")
+
+
+def test_rig_file_without_platform_works_as_before(tmp_path):
+    text = EXAMPLE.read_text()
+    p = tmp_path / "rig.toml"
+    p.write_text(text[:text.index("\n[platform]")] + "\n")
+    cfg = load_rig_config(p)
+    assert cfg.platform is None and cfg.limits.max_drive_v_peak == 4.0
 
 
 def edit(text, old, new):
@@ -71,6 +83,17 @@ CASES = [  # (regex to replace, replacement, expected field, reason fragment)
     (r'^# dbc = .*$', 'dbc = "nope.dbc"', "dbc", "no such file"),
     (r'^name = .*$', 'name = "x"\ncolour = "red"', "colour", "unknown field"),
     (r'^\[limits\]$', '[limitz]', "limitz", "unknown field"),
+    (r'^moving_mass_kg = .*$', 'moving_mass_kg = 0', "platform.moving_mass_kg", "> 0"),
+    (r'^moving_mass_kg = .*$', '', "platform.moving_mass_kg", "missing"),
+    (r'^stiffness_N_per_m = .*$', 'stiffness_N_per_m = -1.0', "platform.stiffness_N_per_m", ">= 0"),
+    (r'^stiffness_N_per_m = .*$', 'stiffness_N_per_m = 1e8', "platform.stiffness_N_per_m",
+     "above the exciter's 200 Hz"),
+    (r'^damping_N_s_per_m = .*$', 'damping_N_s_per_m = inf', "platform.damping_N_s_per_m", "finite"),
+    (r'^force_per_volt_N = .*$', 'force_per_volt_N = "160 N/V"', "platform.force_per_volt_N", "a number"),
+    (r'^relative_uncertainty = .*$', 'relative_uncertainty = 5', "platform.relative_uncertainty", "<= 1"),
+    (r'^calibration_date = 2026-03-02 # optional.*$', 'calibration_date = "yesterday"',
+     "platform.calibration_date", "YYYY-MM-DD"),
+    (r'^\[platform\].*$', '[platform]\nmass_kg = 53.0', "platform.mass_kg", "unknown field"),
 ]
 
 
@@ -128,6 +151,15 @@ def test_from_announcement():
     assert cfg.sample_rate_hz == 1000 and cfg.limits.max_drive_v_peak == 8.0
     assert cfg.limits.platform_lever_ratio == 1.0
     assert cfg.identity == ANN["identity"] and json.loads(cfg.source) == ANN
+    assert cfg.platform is None                   # an announcement without one
+    ann = {**json.loads(json.dumps(ANN)), "platform": dict(PLATFORM)}
+    p = RigConfig.from_announcement(ann).platform
+    assert (p.moving_mass_kg, p.stiffness_N_per_m, p.damping_N_s_per_m, p.force_per_volt_N,
+            p.relative_uncertainty) == (53.0, 32000.0, 300.0, 160.0, 0.05)
+
+
+PLATFORM = {"moving_mass_kg": 53.0, "stiffness_N_per_m": 32000.0, "damping_N_s_per_m": 300.0,
+            "force_per_volt_N": 160.0}
 
 
 @pytest.mark.parametrize("mutate, field", [
@@ -139,6 +171,9 @@ def test_from_announcement():
     (lambda a: a["limits"].update(max_drive_v_peak=99.0), "limits.max_drive_v_peak"),
     (lambda a: a.update(dbc="/nonexistent.dbc"), "dbc"),
     (lambda a: a.update(colour="red"), "colour"),
+    (lambda a: a.update(platform={**PLATFORM, "force_per_volt_N": 0.0}), "platform.force_per_volt_N"),
+    (lambda a: a.update(platform={k: v for k, v in PLATFORM.items() if k != "damping_N_s_per_m"}),
+     "platform.damping_N_s_per_m"),
 ])
 def test_bad_announcement_names_the_field(mutate, field):
     ann = json.loads(json.dumps(ANN))

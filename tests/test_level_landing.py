@@ -14,7 +14,7 @@ import pytest
 from protocols import records as R
 from protocols.engine import EngineOptions, SweepEngine
 from protocols.plan import make_plan
-from protocols.platform_gain import UNKNOWN, PlatformGain
+from protocols.platform_gain import UNKNOWN, PlatformGain, PlatformPrior
 from protocols.spec import load_protocol
 from support.engine_fakes import FakeRig, ListSink, default_t
 
@@ -161,6 +161,8 @@ def test_large_frequency_jump_on_the_simulated_rig_keeps_the_slew_rule_and_the_l
     path = tiny_protocol(tmp_path, freqs=(5.0, 6.0, 40.0), rest_after=10)
     out = run_in_process(tmp_path, path, speed=50.0)
     assert out.ended.status == "completed", out.ended.reason
+    # the simulated rig's announced empty-platform calibration reached the prediction
+    assert out.engine.steps.gains.platform == PlatformPrior(53.0, 32000.0, 300.0, 160.0)
     prot = load_protocol(path)
     target, tol = prot.level_m_s2_peak, prot.level_tolerance
     freq, slew, volt, changes = 0.0, prot.ramp_rate_v_per_s, 0.0, 0

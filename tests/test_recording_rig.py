@@ -74,4 +74,6 @@ def test_sweep_recording_read_with_plain_h5py(tmp_path):
         assert settings["bitrate"] == 250000 and settings["port"] == bus["port"]
         announced = json.loads(f["rig/source"][()])["can"]
         assert "bitrate" not in announced                      # the rig did not ask for one
+        platform = json.loads(f["rig/source"][()])["platform"]   # its calibration, recorded
+        assert platform["moving_mass_kg"] == 53.0 and platform["force_per_volt_N"] == 160.0
         assert np.all(f["steps"]["level_updates"] >= 0)

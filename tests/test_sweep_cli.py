@@ -398,6 +398,12 @@ node_id = 2
 [limits]
 max_drive_v_peak = 8.0
 max_displacement_m_peak = 0.025
+[platform]
+moving_mass_kg = 53.0
+stiffness_N_per_m = 32000.0
+damping_N_s_per_m = 300.0
+force_per_volt_N = 160.0
+calibration_date = 2026-12-01
 """)
         prot = tiny_protocol(tmp_path, freqs=(6.0, 12.0), rest_after=10, measure_s=0.5)
         code, out, err = run(["--subject", "us-50th-male", "--protocol", str(prot), "--rig",
@@ -406,6 +412,7 @@ max_displacement_m_peak = 0.025
     rec = read_recording(tmp_path / out.strip().splitlines()[-1].split()[1])
     assert rec.status == "completed" and len(rec.steps) == 2
     assert 'name = "bench rig"' in rec.rig_source and rec.sim_truth is None
+    assert "calibration_date = 2026-12-01" in rec.rig_source      # [platform] recorded
     start = next(e for e in rec.events if e.kind == "start")
     assert "watchdog 2 s" in start.message
     warned = [e.message for e in rec.events if e.kind == "warning" and "drive-enable" in e.message]

@@ -183,10 +183,12 @@ class FakeAcquisition:
 
 
 class FakeRigConfig:
-    """The part of ``daq.RigConfig`` the engine reads: the rig's limits."""
+    """The part of ``daq.RigConfig`` the engine reads: the rig's limits and its empty-platform
+    calibration (none)."""
 
-    def __init__(self, limits: RigLimits):
+    def __init__(self, limits: RigLimits, platform=None):
         self.limits = limits
+        self.platform = platform
 
 
 class FakeRig:
