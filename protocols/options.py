@@ -22,6 +22,10 @@ class EngineOptions:
                                        # settle is within this fraction of the tolerance
     glide_uncertainty: float = 3.0     # a step glides straight to its level while the
                                        # prediction's uncertainty is within this x the tolerance
+    approach_uncertainty: float = 0.3  # beyond it (and for a prediction that rests on almost
+                                       # nothing, platform_gain.UNKNOWN) a step approaches its
+                                       # level from below, prediction x (1 - u), and fits first;
+                                       # within it, it glides to prediction x (1 + tol) / (1 + u)
     gross_fraction: float = 1.5        # early in the settle, a level beyond this fraction of the
                                        # tolerance is a miss at once
     probe_drive_v_peak: float = 0.25   # loop check: drives probe and 2 x probe, V peak

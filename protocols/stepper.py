@@ -52,11 +52,21 @@ def loop_check_allowance_s(plan: Sequence[Step], first: int, predict: Callable[[
                            options: EngineOptions) -> float:
     """The loop check's motion (s of rig time) as :meth:`StepRunner.loop_check` runs it: two
     ramps (0 -> p and p -> 2p over at least ``ramp_cycles`` cycles: 1.5 x 8 cycles), each
-    followed by a settle and a fit, and one ramp timeout."""
+    followed by a settle and a fit, and one ramp timeout; where the first step's frequency is
+    another, the probe there (:meth:`StepRunner._probe_first_step`: a glide of at most
+    ``ramp_cycles`` cycles, the level loop's settle, up to ``fit_max_windows`` fits, a ramp
+    timeout)."""
     f = loop_check_frequency([s.frequency_hz for s in plan[first:]], predict)
     fit_s = max(options.probe_fit_s, 5.0 / f)
     settle_s = max(options.level_settle_cycles / f, options.level_settle_s)
-    return 1.5 * options.ramp_cycles / f + 2 * (settle_s + fit_s) + options.ramp_timeout_s
+    total = 1.5 * options.ramp_cycles / f + 2 * (settle_s + fit_s) + options.ramp_timeout_s
+    f1 = plan[first].frequency_hz
+    if f1 != f:
+        total += (options.ramp_cycles / f1 + max(options.level_settle_cycles / f1, options.level_settle_s)
+                  + max(1, options.fit_max_windows) * max(options.level_fit_cycles / f1,
+                                                          options.level_fit_s)
+                  + options.ramp_timeout_s)
+    return total
 
 
 class StepRunner:
@@ -74,6 +84,7 @@ class StepRunner:
         self.gains = PlatformGain(loading, platform=platform)
         self.results: list[R.StepResult] = []
         self._motion_mark = 0.0           # motion time (s) at the end of the last step's window
+        self._fit_spread = 1.0            # the last approach fit's two windows: relative spread
 
     # ------------------------------------------------------------------ loop check
     def loop_check(self) -> None:
@@ -104,10 +115,43 @@ class StepRunner:
                               complex(self.predict(f)), noise)
         evaluate_loop_check(res)
         self.gains.remember(f, 2 * p1, abs(f2))
-        self._motion_mark = self.exposure.motion_s
         self.emitter.event("loop_check", f"loop check passed at {f:g} Hz: {abs(f2):.3g} m/s² "
                            f"peak at {2 * p1:g} V, head/feet {abs(res.transmissibility):.2f} "
                            f"(predicted {abs(res.predicted_transmissibility):.2f})", **res.to_dict())
+        self._probe_first_step(f, 2 * p1)
+        self._motion_mark = self.exposure.motion_s
+
+    def _probe_first_step(self, f_check: float, v_check: float) -> None:
+        """Where the first step's frequency ``f1`` is not the loop check's (that one is chosen
+        where a swap of the feet and head channels shows, ``safety.loop_check_frequency``),
+        the gain is measured there too, at a small drive, so the first step rests on a
+        measurement at its own frequency rather than on an extrapolation a decade away (near
+        the loaded platform's own mode the drive it needs changes 2.5x between 2 and 2.5 Hz on
+        the simulated rig): a glide from the loop check's drive ``v_check`` (V peak) to at most
+        that drive and never beyond half the target by the prediction at its low end, the level
+        loop's settle, fits until two windows agree; the head and platform limits checked
+        before it moves. The drive stays on: the first step ramps from here."""
+        step = self.plan[self.first]
+        f1, target = step.frequency_hz, step.level_m_s2_peak
+        if f1 == f_check:
+            return
+        g, u = self.gains.predict(f1)
+        source = self.gains.last_source
+        if g is not None and u <= self.opt.glide_uncertainty * step.tolerance:
+            return                  # the prediction there is trusted already (the platform's
+                                    # calibration and the loop check): the step glides to it
+        low = None if g is None else g * (1.0 - min(u, 0.5))      # V per m/s², its low end
+        v = v_check if low is None else min(v_check, 0.5 * target * low)
+        self.level.check_new_frequency(f1, v, low, abs(complex(self.predict(f1))))
+        self.drive.move_to(f1, v)
+        a = self._approach_fit(f1)
+        self._check_probe_level(a)
+        spread = max(self._fit_spread, 2.0 * self.level.noise_m_s2_peak / max(a, 1e-12))
+        self.gains.remember_probe(f1, v, a, spread,
+                                  predicted=g if source == "physical" else None)
+        self.emitter.event("loop_check", f"probe at the first step's {f1:g} Hz: {a:.3g} m/s² peak "
+                           f"at {v:.3g} V", frequency_hz=f1, drive_v_peak=v, feet_m_s2_peak=a,
+                           uncertainty=spread)
 
     def _check_probe_level(self, a: float) -> None:
         target = self.plan[self.first].level_m_s2_peak
@@ -130,11 +174,13 @@ class StepRunner:
         if trusted and need > self.max_drive_v_peak * (1 + 1e-9):
             raise UnreachableStep(f"drive saturation: {need:.2f} V peak would be needed at "
                                   f"{f:g} Hz (max drive {self.max_drive_v_peak:g} V)", "drive_max")
-        # trusted: glide to the prediction, or where u is beyond the tolerance to the highest
-        # drive that cannot pass target x (1 + tolerance) for a miss within u (the settle's
-        # level check then updates); else from below
+        # trusted, or an honest uncertainty up to approach_uncertainty: glide to the highest
+        # drive that cannot pass target x (1 + tolerance) for a miss within u (the prediction
+        # itself where u is within the tolerance; the settle's level check then updates a
+        # miss); a prediction that rests on (almost) nothing: from below
+        glide = trusted or u <= opt.approach_uncertainty
         top = need * min(1.0, (1.0 + tol) / (1.0 + u))
-        v = min(top if trusted else need * (1.0 - u), self.max_drive_v_peak)
+        v = min(top if glide else need * (1.0 - u), self.max_drive_v_peak)
         d.target = target
         self.emitter.event("step", f"step {step.index + 1}/{len(self.plan)}: {f:g} Hz",
                            index=step.index, frequency_hz=f, predicted_drive_v_peak=need,
@@ -145,7 +191,7 @@ class StepRunner:
         d.move_to(f, v)
         change = abs(d.drive - before) / max(d.drive, before, 1e-12)
         updates = 0
-        if not trusted:
+        if not glide:
             # from below: one update from a level fit at this frequency (up to x50: it rests on
             # a measurement here, unless that level is below 1 % of the target or 5x the noise
             # of the loop check: then the drive only doubles); the settle's own level check
@@ -194,16 +240,18 @@ class StepRunner:
         damped mode, e.g. the loaded platform's near 2.5 Hz on the simulated rig, one short fit
         missed by 3 % and cost two more updates), at most ``fit_max_windows``; the level is
         that of the last two windows together (the head's too, for the limit check of the
-        update)."""
+        update); the relative difference of the last two windows is kept (``_fit_spread``)."""
         d, opt, lv = self.drive, self.opt, self.level
         d.run_for(max(opt.level_settle_cycles / f, opt.level_settle_s), Phase.LEVEL)
         n_s = max(opt.level_fit_cycles / f, opt.level_fit_s)
         last = None
+        self._fit_spread = 1.0
         for _ in range(max(1, opt.fit_max_windows)):
             feet, head, _ = d.collect(n_s, Phase.LEVEL)
             amp = fit_amplitude(feet, d.fs, f)
             lv.last_feet_m_s2_peak, lv.last_head_m_s2_peak = amp, fit_amplitude(head, d.fs, f)
             if last is not None:
+                self._fit_spread = abs(amp / last[2] - 1.0) if last[2] > 0 else 1.0
                 agree = last[2] > 0 and abs(amp / last[2] - 1.0) <= opt.fit_agree
                 both_f, both_h = np.concatenate((last[0], feet)), np.concatenate((last[1], head))
                 lv.last_feet_m_s2_peak = fit_amplitude(both_f, d.fs, f)

@@ -182,7 +182,10 @@ class SimRig:
             "platform": {"moving_mass_kg": p.moving_mass_kg,
                          "stiffness_N_per_m": p.stiffness_N_per_m,
                          "damping_N_s_per_m": p.damping_N_s_per_m,
-                         "force_per_volt_N": p.force_per_volt_N},
+                         "force_per_volt_N": p.force_per_volt_N,
+                         # exact for the linear plant; the amplifier's compression changes its
+                         # gain by up to ~0.5 % over the drive range (amp_h2, amp_h3)
+                         "relative_uncertainty": 0.01},
             "identity": self.identity,
             "clock": self._clock.address(),
         }

@@ -162,7 +162,7 @@ def test_large_frequency_jump_on_the_simulated_rig_keeps_the_slew_rule_and_the_l
     out = run_in_process(tmp_path, path, speed=50.0)
     assert out.ended.status == "completed", out.ended.reason
     # the simulated rig's announced empty-platform calibration reached the prediction
-    assert out.engine.steps.gains.platform == PlatformPrior(53.0, 32000.0, 300.0, 160.0)
+    assert out.engine.steps.gains.platform == PlatformPrior(53.0, 32000.0, 300.0, 160.0, 0.01)
     prot = load_protocol(path)
     target, tol = prot.level_m_s2_peak, prot.level_tolerance
     freq, slew, volt, changes = 0.0, prot.ramp_rate_v_per_s, 0.0, 0
@@ -194,3 +194,47 @@ def test_large_frequency_jump_on_the_simulated_rig_keeps_the_slew_rule_and_the_l
     assert len(levels) > 100
     assert max(levels) <= target * (1 + tol) * 1.005, max(levels)     # fit noise 0.5 %
     assert np.nanmax(np.abs(rec.head_m_s2)) <= prot.limits.head_m_s2_peak
+
+
+FIRST_STEP_PROTOCOL = PROTOCOL.replace("values_hz = [5.0, 5.5, 6.0, 6.5, 7.0, 7.5, 8.0, 15.0]",
+                                       "values_hz = [2.0, 2.5, 20.0]")
+
+
+def test_first_step_rests_on_a_probe_at_its_own_frequency(tmp_path):
+    """The loop check runs where a channel swap shows (20 Hz here: the only plan frequency in
+    3-20 Hz); the first step's 2 Hz is a decade away, near the loaded platform's mode, so
+    the gain is probed there at a small drive before the first step, which then lands on its
+    level with no update; the probe stays below half the target and every drive change keeps
+    the 8-cycle rule."""
+    path = tmp_path / "first.toml"
+    path.write_text(textwrap.dedent(FIRST_STEP_PROTOCOL))
+    prot = load_protocol(path)
+    plan = make_plan(prot)
+    rig = FakeRig(gain=plant_gain, t=default_t, noise=0.005)
+    sink = ListSink()
+    st = R.SessionStarted("s1", prot.name, "2026-01-01T00:00:00+00:00", "0", 1000.0, "", "", "",
+                          {}, tuple(s.to_dict() for s in plan))
+    eng = SweepEngine(rig, plan, [sink], protocol=prot, predict=default_t, started=st,
+                      options=EngineOptions(), loading=subject_mass)
+    end = eng.run()
+    assert end.status == "completed", end.reason
+    checks = [e for e in sink.of(R.Event) if e.kind == "loop_check"]
+    assert [e.data.get("frequency_hz") for e in checks][-1] == 2.0, [e.message for e in checks]
+    probe = checks[-1].data
+    assert probe["feet_m_s2_peak"] <= 0.5 * prot.level_m_s2_peak * 1.05
+    assert probe["feet_m_s2_peak"] == pytest.approx(probe["drive_v_peak"] / plant_gain(2.0), rel=0.02)
+    first = sink.of(R.StepResult)[0]
+    assert first.frequency_hz == 2.0 and first.level_updates == 0
+    assert abs(first.level_error_fraction) <= 0.01
+    freq, slew, volt = 0.0, prot.ramp_rate_v_per_s, 0.0
+    for cmd in rig.exciter.log:
+        head, _, arg = cmd.partition(" ")
+        if head == "FREQ":
+            freq = float(arg)
+        elif head == "VOLT:SLEW":
+            slew = float(arg)
+        elif head == "VOLT":
+            v = float(arg)
+            if freq > 0 and v != volt:
+                assert slew <= max(v, volt) * freq / 8.0 * (1 + 1e-6) + 0.01, (cmd, slew, freq)
+            volt = v
