@@ -11,17 +11,41 @@ with ``M_app`` the **predicting model's** apparent mass (``BodyModel.apparent_ma
 unknowns fitted to the converged steps: ``s`` (V/N), the platform's moving mass ``M`` (kg),
 suspension stiffness ``k`` (N/m) and damping ``c`` (N s/m), and ``μ``, ``λ``: how much heavier
 and how much stiffer (frequency scale) the person on the platform is than the model predicts.
-A real plant differs from any such form (amplifier compression, a subject unlike the model), so
-the fit's ratio to the measurement at the nearest converged step corrects it (the residual
-varies slowly where the form is right). Without a model (``apparent_mass`` None) or with too
-few points the prediction falls back on :class:`protocols.level.GainMemory`.
 
-The uncertainty ``u`` (a fraction) of a prediction is what the predictions of this session
-have actually missed by: the larger of the last two steps' realised errors, x1.5, at least
-0.3 % (fit and noise), and large (0.9) until four frequencies are known or when the nearest
-converged step is more than an octave away. The step runner aims at the prediction only when
-``u`` is within the level tolerance, else below it (see :mod:`protocols.stepper`).
-Units: Hz, V peak, m/s² peak, kg.
+**Prior.** With the empty platform's calibration (:class:`PlatformPrior`, the rig file's
+``[platform]`` table) ``s``, ``M``, ``k``, ``c`` start from it, held to its relative
+uncertainty but never tighter than ``PRIOR_FLOOR`` (10 %: a calibration can be off, so it is
+fitted weakly and the points soon decide), and ``μ = λ = 1`` ± ``SIGMA_MU``,
+``SIGMA_LN_LAMBDA`` (people differ from the model): the form predicts from the very first
+point (the loop check). Without a calibration the form needs ``MIN_FREQUENCIES`` points and
+the :class:`protocols.level.GainMemory` predicts before.
+
+**Fit** (in a background thread, :meth:`PlatformGain.start_fit`): least squares on ln |V/a|,
+each point ± ``SIGMA_POINT`` and weighted toward the next step's frequency
+(exp(-½ (octaves / ``LOCAL_OCTAVES``)²): where the form cannot follow a subject unlike the
+model everywhere it follows it near the next prediction), plus the prior; the parameters'
+covariance from the Jacobian. A prediction is the nearest point's measured value times the
+form's ratio between the two frequencies (the residual of a real plant, e.g. amplifier
+compression and the drive's sample hold, varies slowly).
+
+**Uncertainty** ``u`` (a fraction, meant to bound the miss: the step runner glides to the
+prediction only when ``u`` is small and sizes its approach so that a miss within ``u`` never
+passes the tolerance, :mod:`protocols.stepper`): ``COVERAGE`` standard deviations of the
+predicted ratio, from (1) the fitted parameters' covariance (large near the loaded platform's
+suspension mode, ~2.5 Hz on the simulated rig, where ``|M_tot - k/ω²|`` nearly cancels and the
+ratio is sensitive to every parameter; large after a few points with a wrong calibration) and
+(2) the model's local shape mismatch, a further ``φ`` x (``LOCAL_MU``, ``LOCAL_LN_LAMBDA``)
+on μ, ln λ that no fit removes (large where the model's apparent mass changes fast with
+frequency: the body's resonance near 6 Hz, the lightly damped arm mode near 28 Hz), where
+``φ`` is learnt from the misses: ``PHI_GAIN`` x the largest of the last ``PHI_LAST`` realised
+misses in units of the local sd predicted for them (1 before any miss: a subject like the
+model shows misses far below that sd and is soon trusted, one unlike it is not); and at least
+``REALISED`` x the misses of the last two steps within an octave (a subject's misses run in
+sequence and may grow), at least ``MIN_UNCERTAINTY``; ``UNKNOWN`` beyond an octave from any
+point. Offline replay (``benchmarks/bench_prediction.py``) against the simulated rig's plant:
+no step of any replayed subject with a calibration gives a first level above target x (1 +
+tolerance).
+Units: Hz, V peak, m/s² peak, kg, N/m, N s/m.
 """
 from __future__ import annotations
 
@@ -37,16 +61,27 @@ from protocols.level import GainMemory
 
 UNKNOWN = 0.9             # the uncertainty of a prediction that rests on (almost) nothing
 MIN_UNCERTAINTY = 0.003   # fit, noise and drift of a well-known plant, fraction
-MIN_FREQUENCIES = 4       # distinct converged frequencies before the physical form is trusted
+MIN_FREQUENCIES = 4       # distinct converged frequencies before the form is trusted (no prior)
 SAME_FREQUENCY = 0.01     # a frequency measured before, at a smaller level (the loop check)
-LEARN_FRACTION = 0.5      # of the form's last miss taken off the next prediction
 LOCAL_OCTAVES = 0.3       # a fit toward the next frequency weighs the points within ~this
+SIGMA_POINT = 0.003       # a converged point's own scatter (noise, level within tolerance)
+SIGMA_MU = 0.3            # prior: how much heavier or lighter than the model a person is
+SIGMA_LN_LAMBDA = 0.15    # prior: how much stiffer (frequency scale, ln) a person is
+PRIOR_FLOOR = 0.1         # a calibration's relative sd is taken as at least this (fitted weakly)
+LOCAL_MU = 0.05           # the model's shape mismatch near a frequency, at unit scale φ:
+LOCAL_LN_LAMBDA = 0.03    # μ and ln λ not learnt by the fit (the subject is not the model)
+COVERAGE = 2.0            # u is this many standard deviations of the prediction
+REALISED = 2.0            # ... and at least this x the misses of the last two steps nearby
+PHI_GAIN = 3.0            # φ: this x the largest of the last PHI_LAST misses in units of the
+PHI_LAST = 3              # local sd predicted for them, within PHI_MIN..PHI_MAX (1 before
+PHI_MIN, PHI_MAX = 0.02, 10.0   # any miss is known)
+SDL_FLOOR = 0.005         # a miss is counted in units of at least this local sd
 
-_SCALE = np.array([50.0, 3e4, 300.0, 1.0, 0.2])        # typical M, k, c, μ, λ
-_LOW = np.array([0.0, 0.0, 0.0, 0.3, 0.6])
-_HIGH = np.array([5e3, 1e7, 1e5, 4.0, 1.6])
-_STARTS = ((50.0, 0.0, 0.0, 1.0, 1.0), (50.0, 3e4, 300.0, 1.0, 1.0),
-           (200.0, 1e5, 1e3, 1.0, 1.0), (20.0, 1e4, 100.0, 1.0, 1.0))
+_NAMES = ("ln_s", "M", "k", "c", "mu", "ln_lambda")
+_SCALE = np.array([0.1, 50.0, 3e4, 300.0, 0.2, 0.1])
+_LOW = np.array([-np.inf, 0.0, 0.0, 0.0, 0.3, math.log(0.6)])
+_HIGH = np.array([np.inf, 5e3, 1e7, 1e5, 4.0, math.log(1.6)])
+_STARTS = ((50.0, 0.0, 0.0), (50.0, 3e4, 300.0), (200.0, 1e5, 1e3), (20.0, 1e4, 100.0))
 
 
 @dataclass(frozen=True)
@@ -69,6 +104,15 @@ class PlatformPrior:
     relative_uncertainty: float = 0.05
 
 
+@dataclass(frozen=True)
+class _Fit:
+    """A fit of the form: parameters ``q`` (see ``_NAMES``), their covariance, its points."""
+
+    q: np.ndarray
+    cov: np.ndarray
+    points: dict
+
+
 class PlatformGain:
     """Converged points (frequency Hz -> V per m/s² peak) and the prediction from them.
     ``platform``: the empty platform's calibration, when the rig file gives one."""
@@ -77,7 +121,7 @@ class PlatformGain:
                  platform: PlatformPrior | None = None):
         self.platform = platform
         self.memory = GainMemory()
-        self.errors: list[float] = []       # realised prediction errors (predicted / actual - 1)
+        self.errors: list[tuple[float, float]] = []   # (Hz, realised error: predicted/actual - 1)
         self._grid = self._mass = None
         if apparent_mass_kg is not None:          # tabulated once: 0.3 % apart in frequency
             self._grid = np.geomspace(0.1, 300.0, 2700)
@@ -88,14 +132,28 @@ class PlatformGain:
             if mass is None or mass.shape != self._grid.shape:
                 mass = np.array([complex(apparent_mass_kg(float(f))) for f in self._grid])
             self._mass = mass
+            self._lg = np.log(self._grid)
         self.probes: dict[float, float] = {}   # probed frequency (Hz) -> its uncertainty
-        self.form_errors: list[tuple[float, float]] = []   # (Hz, the form's own miss there)
-        self._form_predictions: dict[float, float] = {}   # Hz -> the form's prediction
+        self._spread: dict[float, float] = {}     # Hz -> the local-mismatch sd predicted there
+        self._z: list[tuple[float, float]] = []   # (Hz, realised miss / that sd)
         self.last_source = "none"               # what the last prediction rested on
-        self._fit: tuple[np.ndarray, float] | None = None
-        self._fit_points: dict[float, float] = {}      # the points self._fit was made from
+        self._prior_q, self._prior_sd = self._prior()
+        self._fit: _Fit | None = None
         self._last_q: np.ndarray | None = None
         self._worker: threading.Thread | None = None
+
+    def _prior(self) -> tuple[np.ndarray, np.ndarray]:
+        """Prior mean and standard deviation of the parameters (inf: not held)."""
+        inf = np.inf
+        if self.platform is None:
+            return (np.array([0.0, 50.0, 0.0, 0.0, 1.0, 0.0]),
+                    np.array([inf, inf, inf, inf, SIGMA_MU, SIGMA_LN_LAMBDA]))
+        p = self.platform
+        r = max(float(p.relative_uncertainty), PRIOR_FLOOR)
+        return (np.array([-math.log(p.force_per_volt_N), p.moving_mass_kg, p.stiffness_N_per_m,
+                          p.damping_N_s_per_m, 1.0, 0.0]),
+                np.array([r, r * p.moving_mass_kg, r * p.stiffness_N_per_m,
+                          r * p.damping_N_s_per_m, SIGMA_MU, SIGMA_LN_LAMBDA]))
 
     @property
     def points(self) -> dict[float, float]:
@@ -104,20 +162,29 @@ class PlatformGain:
     def __bool__(self) -> bool:
         return bool(self.memory)
 
+    def _min_points(self) -> int:
+        return 1 if self.platform is not None else MIN_FREQUENCIES
+
     def remember(self, frequency_hz: float, drive_v_peak: float, feet_m_s2_peak: float,
                  predicted: float | None = None) -> None:
         """A converged step; with ``predicted`` (the V per m/s² predicted for it before), its
-        realised prediction error is kept for the uncertainty of the next predictions."""
+        realised prediction error is kept for the uncertainty of the next predictions. With a
+        calibration, the first point starts the first fit itself (from the prior: ~10 ms), so
+        the step after the loop check predicts from it (the step runner waits for a running
+        fit before predicting)."""
         if not (feet_m_s2_peak > 0 and drive_v_peak > 0):
             return
         self.memory.remember(frequency_hz, drive_v_peak, feet_m_s2_peak)
         self.probes.pop(float(frequency_hz), None)       # a converged step replaces a probe
+        if self._fit is None and self.platform is not None:   # the first point (the loop check)
+            self.start_fit(frequency_hz)
         if predicted is not None and predicted > 0:
             actual = drive_v_peak / feet_m_s2_peak
-            self.errors.append(predicted / actual - 1.0)
-            form = self._form_predictions.get(float(frequency_hz))
-            if form is not None:
-                self.form_errors.append((float(frequency_hz), form / actual - 1.0))
+            e = predicted / actual - 1.0
+            self.errors.append((float(frequency_hz), e))
+            sdl = self._spread.get(float(frequency_hz))
+            if sdl:
+                self._z.append((float(frequency_hz), abs(math.log1p(e)) / max(sdl, SDL_FLOOR)))
 
     def remember_probe(self, frequency_hz: float, drive_v_peak: float, feet_m_s2_peak: float,
                        uncertainty: float, predicted: float | None = None) -> None:
@@ -131,18 +198,18 @@ class PlatformGain:
         self.memory.remember(frequency_hz, drive_v_peak, feet_m_s2_peak)
         self.probes[float(frequency_hz)] = max(SAME_FREQUENCY, float(uncertainty))
         if predicted is not None and predicted > 0:
-            self.errors.append(predicted / (drive_v_peak / feet_m_s2_peak) - 1.0)
+            self.errors.append((float(frequency_hz),
+                                predicted / (drive_v_peak / feet_m_s2_peak) - 1.0))
 
     # ------------------------------------------------------------------ fitting in the background
     def start_fit(self, toward_hz: float | None = None) -> None:
-        """Fit the physical form to the points known now in a background thread (a fit takes
-        0.05-0.5 s of CPU; the engine keeps reading blocks and polling the controller, whose
-        watchdog must hear from it, meanwhile). :meth:`predict` uses the newest finished fit
-        (the form changes little from one point to the next); the nearest point's own value
-        always comes from the points as they are then. ``toward_hz``: the frequency to be
+        """Fit the physical form to the points known now in a background thread (the engine
+        keeps reading blocks and polling the controller, whose watchdog must hear from it,
+        meanwhile). :meth:`predict` uses the newest finished fit; the nearest point's own
+        value always comes from the points as they are then. ``toward_hz``: the frequency to be
         predicted next (the next step): the points near it weigh more (``LOCAL_OCTAVES``), so
         a subject unlike the model is fitted where it matters."""
-        if self._mass is None or len(self.memory.points) < MIN_FREQUENCIES or self.fitting():
+        if self._mass is None or len(self.memory.points) < self._min_points() or self.fitting():
             return
         points = dict(self.memory.points)
         self._worker = threading.Thread(target=self._fit_now, args=(points, toward_hz),
@@ -154,17 +221,12 @@ class PlatformGain:
         return self._worker is not None and self._worker.is_alive()
 
     def wait_fit(self, timeout_wall_s: float) -> None:
-        """Wait up to ``timeout_wall_s`` of wall time for a running background fit (a warm fit
-        takes ~10 ms; the first, from four starts, ~0.25 s). The engine's thread is held that
-        long at most, far within the controller watchdog's time; on the simulated rig its
-        clock waits meanwhile (back-pressure), so the prediction does not depend on how busy
-        the host is unless a fit takes longer."""
+        """Wait up to ``timeout_wall_s`` of wall time for a running background fit."""
         if self._worker is not None:
             self._worker.join(timeout_wall_s)
 
     def _fit_now(self, points: dict[float, float], toward_hz: float | None = None) -> None:
-        fit = self._fitted_to(points, toward_hz)
-        self._fit, self._fit_points = fit, points
+        self._fit = self._fitted_to(points, toward_hz)
 
     # ------------------------------------------------------------------ prediction
     def predict(self, frequency_hz: float) -> tuple[float | None, float]:
@@ -175,76 +237,95 @@ class PlatformGain:
             return None, UNKNOWN
         near = min(pts, key=lambda x: abs(math.log(x / f)))
         distance_oct = abs(math.log2(f / near))
-        # the physical form once a background fit of enough points has finished (never fitted
-        # here: a fit in the engine's thread would starve the controller's heartbeat)
-        physical = (self._mass is not None and len(pts) >= MIN_FREQUENCIES
-                    and self._fit is not None)
-        if physical:
-            q, s = self._fit
-            g = s * self._shape(q, f) * pts[near] / (s * self._shape(q, near))
-            self._form_predictions[f] = g
-            # the form's misses run on from one step to the next where the subject differs
-            # from the model (in-50th-male on the us-50th-male model: -0.8, -0.9, -1.2, -1.1 %
-            # at 14-17 Hz): half the last miss, where it was within half an octave, is taken
-            # off (learning the ratio of measured to predicted as the sweep goes)
-            if self.form_errors:
-                f_last, e_last = self.form_errors[-1]
-                if abs(math.log2(f / f_last)) <= 0.5:
-                    g /= 1.0 + LEARN_FRACTION * e_last
-        else:
-            g = self.memory.predict(f)
         if distance_oct < 0.01 and near in self.probes:  # probed here (a smaller level)
             self.last_source = "probe"
             return pts[near], self.probes[near]
         if distance_oct < 0.01 and not self.errors:    # measured here before (the loop check)
             self.last_source = "probe"
             return pts[near], SAME_FREQUENCY
-        self.last_source = "physical" if physical else "memory"
-        if not physical or distance_oct > 1.0 or not self.errors:
-            return g, UNKNOWN
-        if len(self.errors) == 1:                # one realised error: trusted three times it
-            return g, min(max(MIN_UNCERTAINTY, 3.0 * abs(self.errors[0])), UNKNOWN)
-        u = max(MIN_UNCERTAINTY, 1.5 * max(abs(e) for e in self.errors[-2:]))
-        return g, min(u, UNKNOWN)
+        fit = self._fit
+        if self._mass is not None and fit is None and self.platform is not None:
+            fit = _Fit(self._prior_q, np.diag(self._prior_sd ** 2), {})
+        if self._mass is None or fit is None or len(pts) < self._min_points():
+            self.last_source = "memory"
+            return self.memory.predict(f), UNKNOWN
+        self.last_source = "physical"
+        q = fit.q
+        lz = np.log(self._shape(q, np.array([f, near])))
+        ln_g = math.log(pts[near]) + lz[0] - lz[1]
+        u = self._uncertainty(fit, f, near)
+        if distance_oct > 1.0 and self.platform is None:   # no prior: nothing holds the form
+            u = max(u, UNKNOWN)
+        return math.exp(ln_g), min(u, UNKNOWN)
 
-    def _mapp(self, f: np.ndarray | float, lam: float) -> np.ndarray:
-        x = np.log(np.atleast_1d(np.asarray(f, float)) / lam)
-        lg = np.log(self._grid)
-        return np.interp(x, lg, self._mass.real) + 1j * np.interp(x, lg, self._mass.imag)
+    def _uncertainty(self, fit: _Fit, f: float, near: float) -> float:
+        """u (fraction): COVERAGE x the standard deviation of the ratio of the form between
+        ``f`` and ``near`` over the parameters' covariance, with the model's local shape
+        mismatch added to μ, λ; at least the realised misses nearby, MIN_UNCERTAINTY."""
+        q = fit.q
+        fr = np.array([f, near])
+        grad = np.empty(6)
+        for j in range(6):
+            h = 1e-4 * _SCALE[j]
+            dq = np.zeros(6)
+            dq[j] = h
+            lp, lm = np.log(self._shape(q + dq, fr)), np.log(self._shape(q - dq, fr))
+            grad[j] = ((lp[0] - lp[1]) - (lm[0] - lm[1])) / (2 * h)
+        var_fit = max(0.0, float(grad @ fit.cov @ grad))
+        sdl = math.hypot(grad[4] * LOCAL_MU, grad[5] * LOCAL_LN_LAMBDA)
+        self._spread[f] = sdl
+        recent = [z for fz, z in self._z[-PHI_LAST:] if abs(math.log2(f / fz)) <= 1.0]
+        phi = min(PHI_MAX, max(PHI_MIN, PHI_GAIN * max(recent))) if recent else 1.0
+        u = COVERAGE * math.sqrt(var_fit + (phi * sdl) ** 2)
+        recent = [abs(e) for fe, e in self.errors[-2:] if abs(math.log2(f / fe)) <= 1.0]
+        if recent:
+            u = max(u, REALISED * max(recent))
+        return max(u, MIN_UNCERTAINTY)
 
-    def _shape(self, q: np.ndarray, f) -> np.ndarray | float:
-        w = 2 * np.pi * np.atleast_1d(np.asarray(f, float))
-        z = np.abs(q[0] - q[1] / w ** 2 - 1j * q[2] / w + q[3] * self._mapp(f, q[4]))
-        return z if np.ndim(f) else float(z[0])
+    def _mapp(self, f: np.ndarray, ln_lambda: float) -> np.ndarray:
+        x = np.log(f) - ln_lambda
+        return np.interp(x, self._lg, self._mass.real) + 1j * np.interp(x, self._lg, self._mass.imag)
 
-    def _fitted_to(self, points: dict[float, float],
-                   toward_hz: float | None = None) -> tuple[np.ndarray, float]:
-        """Least squares on log |V/a| over ``points`` (the scale s in closed form), from the
-        last fit and one fixed start (four starts the first time); weakly held to μ = λ = 1
-        where the points do not decide. With ``toward_hz`` each point weighs
-        exp(-(octaves from it / LOCAL_OCTAVES)² / 2) (+0.001): where the form cannot follow
-        the plant everywhere (a subject unlike the model: on the simulated rig the global
-        fit's residual waves by ±7 %), it follows it near the next prediction (the median
-        miss of in-50th-male on the us-50th-male model fell from 1.9 % to 0.8 % offline)."""
+    def _shape(self, q: np.ndarray, f) -> np.ndarray:
+        """|V/a| of the form with parameters ``q`` at frequencies ``f`` (array), V per m/s²."""
+        f = np.atleast_1d(np.asarray(f, float))
+        w = 2 * np.pi * f
+        z = np.abs(q[1] - q[2] / w ** 2 - 1j * q[3] / w + q[4] * self._mapp(f, q[5]))
+        return np.maximum(z, 1e-9) * math.exp(q[0])
+
+    def _fitted_to(self, points: dict[float, float], toward_hz: float | None = None) -> _Fit:
+        """Least squares on ln |V/a| over ``points`` (each SIGMA_POINT, weighted toward
+        ``toward_hz``) and the prior; the covariance from the Jacobian."""
         fs = np.array(sorted(points))
         lg = np.log([points[f] for f in fs])
-        prior = np.array([50.0, 0.0, 0.0, 1.0, 1.0])
         w = (np.ones_like(fs) if toward_hz is None else
              np.exp(-0.5 * (np.log2(fs / toward_hz) / LOCAL_OCTAVES) ** 2) + 1e-3)
-        sw = np.sqrt(w)
+        sw = np.sqrt(w) / SIGMA_POINT
+        q0, sd0 = self._prior_q, self._prior_sd
+        held = np.isfinite(sd0)
 
         def residual(q: np.ndarray) -> np.ndarray:
             r = np.log(self._shape(q, fs)) - lg
-            m = np.sum(w * r) / np.sum(w)
-            return np.concatenate([sw * (r - m), 0.01 * (q[3:] - prior[3:]) / _SCALE[3:]])
+            return np.concatenate([sw * r, (q[held] - q0[held]) / sd0[held]])
 
+        def start(mkc) -> np.ndarray:
+            q = np.array([0.0, *mkc, 1.0, 0.0]) if self.platform is None else q0.copy()
+            q[0] = 0.0
+            q[0] = float(np.mean(lg - np.log(self._shape(q, fs))))
+            return q
+
+        if self._last_q is not None:
+            starts = [np.clip(self._last_q, _LOW, _HIGH)]
+        elif self.platform is not None:
+            starts = [q0.copy()]
+        else:
+            starts = [start(x) for x in _STARTS]
         best = None
-        starts = [np.array(x) for x in _STARTS] if self._last_q is None else \
-            [np.clip(self._last_q, _LOW, _HIGH), np.array(_STARTS[1])]
-        for start in starts:
-            sol = least_squares(residual, start, bounds=(_LOW, _HIGH), x_scale=_SCALE)
+        for s0 in starts:
+            sol = least_squares(residual, s0, bounds=(_LOW, _HIGH), x_scale=_SCALE)
             if best is None or sol.cost < best.cost:
                 best = sol
         q = self._last_q = best.x
-        s = float(np.exp(np.sum(w * (lg - np.log(self._shape(q, fs)))) / np.sum(w)))
-        return q, s
+        jac = best.jac
+        cov = np.linalg.pinv(jac.T @ jac)
+        return _Fit(q, cov, points)

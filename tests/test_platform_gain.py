@@ -1,0 +1,153 @@
+"""Issue 12: the drive prediction for a new frequency (protocols/platform_gain.py) with the empty
+platform's calibration as its prior, and its uncertainty u: checked against the simulated rig's
+own plant (the converged V per m/s² of the standard protocol's steps, replayed offline as the
+step runner feeds them, ``benchmarks/bench_prediction.py``), for the predicted subject and for
+rig subjects unlike the model, with the calibration right and off by 20 %."""
+from __future__ import annotations
+
+import importlib.util
+import pathlib
+import time
+
+import numpy as np
+import pytest
+
+import protocols.platform_gain as pg_module
+from protocols.platform_gain import UNKNOWN, PlatformGain
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("bench_prediction",
+                                               ROOT / "benchmarks" / "bench_prediction.py")
+bench = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(bench)
+
+TOL = 0.02                 # the standard protocol's level tolerance
+RIGHT = bench.platform_prior(bench.RigParams())
+OFF = bench.platform_prior(bench.RigParams(), bench.OFF)
+
+
+@pytest.fixture(scope="module")
+def model_mass():
+    return bench.standard_case()[3].apparent_mass_kg
+
+
+def wait(pg: PlatformGain) -> None:
+    pg.wait_fit(30.0)
+    assert not pg.fitting()
+
+
+def one_point(model_mass, subject: str, prior, f0: float = 2.0) -> PlatformGain:
+    """A predictor that knows the loop check's point at ``f0`` (0.5 V peak) and nothing more."""
+    plant = bench.TruePlant(subject)
+    pg = PlatformGain(model_mass, platform=prior)
+    pg.remember(f0, 0.5, plant.feet_at(f0, 0.5))
+    return pg
+
+
+@pytest.mark.parametrize("subject", ["us-50th-male", "in-50th-male"])
+def test_prior_predicts_from_the_loop_check_alone(model_mass, subject):
+    """With the calibration, the form predicts from the loop check's point alone (its first
+    fit starts by itself; without a calibration nothing but the memory's untrusted guess): far
+    from the point within 5 %, each miss within u; near the loaded platform's suspension mode
+    (~2.5 Hz) u says that the ratio is sensitive (not trusted: the step approaches from below)."""
+    plant = bench.TruePlant(subject)
+    bare = one_point(model_mass, subject, None)
+    assert bare.predict(12.5)[1] == UNKNOWN and bare.last_source == "memory"
+    pg = one_point(model_mass, subject, RIGHT)
+    wait(pg)
+    for f in (12.5, 3.0, 2.5):
+        true = plant.drive_for(f, 2.942) / 2.942
+        g, u = pg.predict(f)
+        assert pg.last_source == "physical"
+        assert abs(g / true - 1) <= u, (f, g / true - 1, u)
+        if f == 12.5:
+            assert abs(g / true - 1) < 0.05, g / true - 1
+        if f == 2.5:
+            assert u > 3 * TOL, u
+    pg.start_fit(2.5)                            # toward the step: as good, no worse
+    wait(pg)
+    g, u = pg.predict(2.5)
+    assert abs(g / (plant.drive_for(2.5, 2.942) / 2.942) - 1) <= u
+
+
+def test_the_predicted_subject_lands_and_u_is_honest():
+    """The rig subject is the model: >= 80 % of the standard protocol's steps land (the drive
+    the step runner sets from the prediction and u is within 0.8 % of the need) and no miss
+    exceeds u."""
+    rows, fit_ms = bench.run_case("us-50th-male", RIGHT)
+    s = bench.summarise("", rows, fit_ms, TOL, show=False)
+    assert s["within08"] == 1.0
+    assert s["lands"] >= 0.8, s["lands"]
+    assert s["dishonest"] == 0 and s["over"] == 0
+
+
+@pytest.mark.parametrize("subject", ["in-50th-male", "in-subject-mj"])
+@pytest.mark.parametrize("prior", [RIGHT, OFF], ids=["right", "off20"])
+def test_a_subject_unlike_the_model_never_overshoots(subject, prior):
+    """A lighter rig subject (the model's shape misses it by up to ±10 %) and a calibration
+    right or 20 % off: u bounds the realised misses (at most two steps beyond it) and no first
+    drive of a step passes target x (1 + tolerance)."""
+    rows, fit_ms = bench.run_case(subject, prior)
+    s = bench.summarise("", rows, fit_ms, TOL, show=False)
+    assert s["over"] == 0
+    assert s["dishonest"] <= 2, [(r[0], e, u) for r, e, u in zip(rows, s["errors"], s["u"])
+                                 if abs(e) > u]
+    # where u trusts a glide (u within 3 x the tolerance) the miss is within max(u, tolerance)
+    for r, e, u in zip(rows, s["errors"], s["u"]):
+        if u <= 3 * TOL:
+            assert e <= max(u, TOL) + 1e-9, (r[0], e, u)
+
+
+def test_a_wrong_calibration_is_less_trusted_but_safe():
+    """The calibration 20 % off (claiming 5 %): the points override it (most steps still within
+    0.8 %), u is larger than with the right one, and no miss passes u."""
+    right = bench.summarise("", *bench.run_case("us-50th-male", RIGHT), TOL, show=False)
+    off = bench.summarise("", *bench.run_case("us-50th-male", OFF), TOL, show=False)
+    assert off["mean_u"] > 2 * right["mean_u"]
+    assert off["dishonest"] == 0 and off["over"] == 0
+    assert off["within08"] >= 0.75
+
+
+def test_u_follows_the_misses(model_mass):
+    """A plant the form cannot follow (the points alternately 4 % above and below the rig's):
+    every miss raises u so that the next miss is covered."""
+    plant = bench.TruePlant("us-50th-male")
+    pg = PlatformGain(model_mass, platform=RIGHT)
+    freqs = [10.0, 11.0, 12.5, 14.0, 15.0, 16.0, 17.0, 18.0]
+    pg.remember(freqs[0], 1.0, 1.0 / (plant.drive_for(freqs[0], 2.942) / 2.942))
+    misses = []
+    for i, f in enumerate(freqs[1:], 1):
+        pg.start_fit(f)
+        wait(pg)
+        g, u = pg.predict(f)
+        true = plant.drive_for(f, 2.942) / 2.942 * (1 + 0.04 * (-1) ** i)
+        misses.append((g / true - 1, u))
+        pg.remember(f, true, 1.0, predicted=g)
+    assert all(abs(e) > 0.03 for e, _ in misses), misses        # the form misses every step
+    assert all(abs(e) <= u for e, u in misses), misses           # and u says so
+    assert all(u >= 2 * abs(e) for (e, _), (_, u) in zip(misses, misses[1:])), misses
+
+
+def test_the_first_fit_from_a_prior_is_quick_and_in_the_background(model_mass):
+    """start_fit returns at once (the fit runs in its thread); predict() never fits."""
+    pg = one_point(model_mass, "us-50th-male", RIGHT)
+    wait(pg)
+    t0 = time.perf_counter()
+    pg.start_fit(2.5)
+    started_s = time.perf_counter() - t0
+    wait(pg)
+    assert pg._fit is not None and started_s < 0.05
+    calls = []
+    original = pg._fitted_to
+    pg._fitted_to = lambda *a, **k: calls.append(a) or original(*a, **k)
+    pg.predict(3.0)
+    pg.predict(2.5)
+    assert calls == []
+
+
+def test_the_predictor_never_reads_the_rig_truth():
+    """protocols/ may not import the simulated rig nor read its truth (the rig file's
+    /rig/sim_truth_json): the prediction rests on the calibration, the model and the points."""
+    text = pathlib.Path(pg_module.__file__).read_text()
+    for word in ("sim_hardware", "sim_truth", "truth", "h5py"):
+        assert word not in text, word
