@@ -33,18 +33,20 @@ prediction only when ``u`` is small and sizes its approach so that a miss within
 passes the tolerance, :mod:`protocols.stepper`): ``COVERAGE`` standard deviations of the
 predicted ratio, from (1) the fitted parameters' covariance (large near the loaded platform's
 suspension mode, ~2.5 Hz on the simulated rig, where ``|M_tot - k/ω²|`` nearly cancels and the
-ratio is sensitive to every parameter; large after a few points with a wrong calibration) and
-(2) the model's local shape mismatch, a further ``φ`` x (``LOCAL_MU``, ``LOCAL_LN_LAMBDA``)
-on μ, ln λ that no fit removes (large where the model's apparent mass changes fast with
-frequency: the body's resonance near 6 Hz, the lightly damped arm mode near 28 Hz), where
-``φ`` is learnt from the misses: ``PHI_GAIN`` x the largest of the last ``PHI_LAST`` realised
-misses in units of the local sd predicted for them (1 before any miss: a subject like the
-model shows misses far below that sd and is soon trusted, one unlike it is not); and at least
-``REALISED`` x the misses of the last two steps within an octave (a subject's misses run in
-sequence and may grow), at least ``MIN_UNCERTAINTY``; ``UNKNOWN`` beyond an octave from any
-point. Offline replay (``benchmarks/bench_prediction.py``) against the simulated rig's plant:
-no step of any replayed subject with a calibration gives a first level above target x (1 +
-tolerance).
+ratio is sensitive to every parameter; large after a few points with a wrong calibration),
+(2) the nearest point's own scatter ``SIGMA_POINT`` and (3) the model's local shape mismatch:
+a further ``φ`` x (``LOCAL_MU``, ``LOCAL_LN_LAMBDA``) on μ, ln λ that no fit removes (large
+where the model's apparent mass changes fast with frequency: the body's resonance near 6 Hz,
+the lightly damped arm mode near 28 Hz). ``φ`` is learnt from the misses: ``PHI_GAIN`` x the
+largest of the last ``PHI_LAST`` realised misses beyond what (1) and (2) explained, in units
+of the local sd predicted for them (1 before any miss: a subject like the model misses far
+below that sd and is soon trusted, one unlike it is not). And ``u`` is at least ``REALISED``
+x the last miss within an octave plus its growth over the one before (a subject's misses
+run in sequence and may grow: 3, 8, 17, 24 % at 5.5-7 Hz for in-subject-mj on the
+us-50th-male model), at least ``MIN_UNCERTAINTY``; without a calibration ``UNKNOWN`` beyond an
+octave from any point. Offline replay (``benchmarks/bench_prediction.py``) against the
+simulated rig's plant: no replayed subject with a calibration (right or 20 % off) gets a first
+drive above target x (1 + tolerance) at any step.
 Units: Hz, V peak, m/s² peak, kg, N/m, N s/m.
 """
 from __future__ import annotations
@@ -182,9 +184,11 @@ class PlatformGain:
             actual = drive_v_peak / feet_m_s2_peak
             e = predicted / actual - 1.0
             self.errors.append((float(frequency_hz), e))
-            sdl = self._spread.get(float(frequency_hz))
-            if sdl:
-                self._z.append((float(frequency_hz), abs(math.log1p(e)) / max(sdl, SDL_FLOOR)))
+            spread = self._spread.get(float(frequency_hz))
+            if spread is not None:         # the miss beyond what the fit and the points explain
+                sdl, var = spread
+                excess = math.sqrt(max(0.0, math.log1p(e) ** 2 - var))
+                self._z.append((float(frequency_hz), excess / max(sdl, SDL_FLOOR)))
 
     def remember_probe(self, frequency_hz: float, drive_v_peak: float, feet_m_s2_peak: float,
                        uncertainty: float, predicted: float | None = None) -> None:
@@ -271,15 +275,16 @@ class PlatformGain:
             dq[j] = h
             lp, lm = np.log(self._shape(q + dq, fr)), np.log(self._shape(q - dq, fr))
             grad[j] = ((lp[0] - lp[1]) - (lm[0] - lm[1])) / (2 * h)
-        var_fit = max(0.0, float(grad @ fit.cov @ grad))
+        var_fit = max(0.0, float(grad @ fit.cov @ grad)) + SIGMA_POINT ** 2   # + the point's own
         sdl = math.hypot(grad[4] * LOCAL_MU, grad[5] * LOCAL_LN_LAMBDA)
-        self._spread[f] = sdl
+        self._spread[f] = (sdl, var_fit)
         recent = [z for fz, z in self._z[-PHI_LAST:] if abs(math.log2(f / fz)) <= 1.0]
         phi = min(PHI_MAX, max(PHI_MIN, PHI_GAIN * max(recent))) if recent else 1.0
         u = COVERAGE * math.sqrt(var_fit + (phi * sdl) ** 2)
         recent = [abs(e) for fe, e in self.errors[-2:] if abs(math.log2(f / fe)) <= 1.0]
-        if recent:
-            u = max(u, REALISED * max(recent))
+        if recent:                       # the last miss, and by as much more as it grew
+            u = max(u, REALISED * max(recent[-1] + max(0.0, recent[-1] - recent[0]),
+                                      max(recent)))
         return max(u, MIN_UNCERTAINTY)
 
     def _mapp(self, f: np.ndarray, ln_lambda: float) -> np.ndarray:

@@ -109,23 +109,26 @@ def test_a_wrong_calibration_is_less_trusted_but_safe():
 
 
 def test_u_follows_the_misses(model_mass):
-    """A plant the form cannot follow (the points alternately 4 % above and below the rig's):
-    every miss raises u so that the next miss is covered."""
+    """A plant that changes under the form (from 14 Hz on the points are 5 % above the rig's,
+    as if the subject had shifted his stance): the jump is missed, the miss raises u at once
+    (at least twice the miss), and the misses after it are within u."""
     plant = bench.TruePlant("us-50th-male")
     pg = PlatformGain(model_mass, platform=RIGHT)
     freqs = [10.0, 11.0, 12.5, 14.0, 15.0, 16.0, 17.0, 18.0]
     pg.remember(freqs[0], 1.0, 1.0 / (plant.drive_for(freqs[0], 2.942) / 2.942))
     misses = []
-    for i, f in enumerate(freqs[1:], 1):
+    for f in freqs[1:]:
         pg.start_fit(f)
         wait(pg)
         g, u = pg.predict(f)
-        true = plant.drive_for(f, 2.942) / 2.942 * (1 + 0.04 * (-1) ** i)
-        misses.append((g / true - 1, u))
+        true = plant.drive_for(f, 2.942) / 2.942 * (1.05 if f >= 14.0 else 1.0)
+        misses.append((f, g / true - 1, u))
         pg.remember(f, true, 1.0, predicted=g)
-    assert all(abs(e) > 0.03 for e, _ in misses), misses        # the form misses every step
-    assert all(abs(e) <= u for e, u in misses), misses           # and u says so
-    assert all(u >= 2 * abs(e) for (e, _), (_, u) in zip(misses, misses[1:])), misses
+    jump = [m for m in misses if m[0] == 14.0][0]
+    after = [m for m in misses if m[0] > 14.0]
+    assert jump[1] < -0.04 and abs(jump[1]) > jump[2], misses      # unforeseeable, missed
+    assert after[0][2] >= 2 * abs(jump[1]), misses                  # u says so at once
+    assert all(abs(e) <= u for _, e, u in after), misses
 
 
 def test_the_first_fit_from_a_prior_is_quick_and_in_the_background(model_mass):
