@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import pathlib
 import sys
 import time
@@ -40,6 +41,7 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 import model  # noqa: E402
+from protocols.options import EngineOptions  # noqa: E402
 from protocols.platform_gain import PlatformGain, PlatformPrior  # noqa: E402
 from protocols.plan import make_plan  # noqa: E402
 from protocols.safety import loop_check_frequency  # noqa: E402
@@ -50,8 +52,9 @@ from sim_hardware.rig import SimRig  # noqa: E402
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PREDICTING = "us-50th-male"
 LOOP_CHECK_V_PEAK = 0.5          # the loop check's second drive (2 x probe_drive_v_peak)
-GLIDE_UNCERTAINTY = 3.0          # EngineOptions.glide_uncertainty
-LAND_FRACTION = 0.4              # EngineOptions.land_fraction
+OPT = EngineOptions()            # the step runner's glide_uncertainty, approach_uncertainty,
+LAND_FRACTION = OPT.land_fraction   # land_fraction
+PROBE_FRACTION = 0.25            # the first step's probe: about a quarter of the level
 OFF = (1.2, 0.8, 1.2, 0.8)       # a calibration off by 20 %: M, k, c, force per volt
 
 
@@ -102,6 +105,12 @@ def replay(plant: TruePlant, mass, freqs, target, tol, loop_hz, prior, verbose=F
     pg.remember(loop_hz, LOOP_CHECK_V_PEAK, plant.feet_at(loop_hz, LOOP_CHECK_V_PEAK))
     pg.wait_fit(30.0)
     rows, fit_ms = [], [(time.perf_counter() - t0) * 1e3]
+    f1 = freqs[0]
+    g, u = pg.predict(f1)
+    if f1 != loop_hz and not (g is not None and u <= OPT.glide_uncertainty * tol):
+        v = PROBE_FRACTION * target * (g if g is not None else 1.0)   # the first step's probe
+        pg.remember_probe(f1, v, plant.feet_at(f1, v), 0.002,
+                          predicted=g if pg.last_source == "physical" else None)
     for i, f in enumerate(freqs):
         pg.wait_fit(30.0)
         g, u = pg.predict(f)
@@ -121,10 +130,12 @@ def replay(plant: TruePlant, mass, freqs, target, tol, loop_hz, prior, verbose=F
 
 
 def outcome(g, true, u, tol):
-    """(level the step runner's first drive gives as a fraction of the target, trusted)."""
-    trusted = u <= GLIDE_UNCERTAINTY * tol
-    v = g * (min(1.0, (1.0 + tol) / (1.0 + u)) if trusted else (1.0 - u))
-    return v / true, trusted
+    """(level the step runner's first drive gives as a fraction of the target, glides): it
+    glides to g x min(1, (1 + tol) / (1 + u)) where u <= glide_uncertainty x tol or
+    u <= approach_uncertainty, else approaches from below at g x (1 - u)."""
+    glide = u <= OPT.glide_uncertainty * tol or u <= OPT.approach_uncertainty
+    v = g * (min(1.0, (1.0 + tol) / (1.0 + u)) if glide else (1.0 - u))
+    return v / true, glide
 
 
 def summarise(label, rows, fit_ms, tol, verbose=False, show=True):
@@ -165,11 +176,14 @@ def standard_case():
     return freqs, prot.level_m_s2_peak, prot.level_tolerance, predicting
 
 
-def run_case(subject, prior: PlatformPrior | None, loop_hz: float | None = None):
-    """Replay one rig subject on the standard protocol (loop check at the first step's
-    frequency unless ``loop_hz``): the summary's figures (see :func:`summarise`), per step."""
+def run_case(subject, prior: PlatformPrior | None, loop_check: str = "rule"):
+    """Replay one rig subject on the standard protocol, the loop check where the step runner
+    makes it (``"rule"``: ``safety.loop_check_frequency``, then the first step's probe) or at
+    the first step's frequency (``"first"``: that step is then left out of the figures):
+    (rows, fit times ms), see :func:`summarise`."""
     freqs, target, tol, predicting = standard_case()
-    loop_hz = freqs[0] if loop_hz is None else loop_hz
+    loop_hz = freqs[0] if loop_check == "first" else loop_check_frequency(
+        freqs, lambda f: complex(predicting.transmissibility(f, to="H")))
     rows, fit_ms = replay(TruePlant(subject), predicting.apparent_mass_kg, freqs, target, tol,
                           loop_hz, prior)
     if loop_hz == freqs[0]:           # the first step is where the loop check measured
@@ -180,9 +194,11 @@ def run_case(subject, prior: PlatformPrior | None, loop_hz: float | None = None)
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--verbose", "-v", action="store_true", help="print every step")
-    ap.add_argument("--loop-check", choices=("first", "rule"), default="first",
-                    help="the loop check at the first step's frequency (default) or by "
-                         "safety.loop_check_frequency")
+    ap.add_argument("--loop-check", choices=("rule", "first"), default="rule",
+                    help="the loop check where the step runner makes it "
+                         "(safety.loop_check_frequency, then a probe at the first step's "
+                         "frequency where its prediction is not trusted; default) or at the "
+                         "first step's frequency")
     ap.add_argument("--subject", action="append", help="only these rig subjects (labels)")
     args = ap.parse_args(argv)
     freqs, target, tol, predicting = standard_case()
@@ -191,14 +207,15 @@ def main(argv=None) -> int:
     params = RigParams()
     print(f"predicting model {PREDICTING}; {len(freqs)} steps {freqs[0]:g}-{freqs[-1]:g} Hz, "
           f"tolerance ±{tol:.0%}, landing window ±{LAND_FRACTION * tol:.1%}; loop check at "
-          f"{loop_hz:g} Hz")
+          f"{loop_hz:g} Hz{'' if loop_hz == freqs[0] else f' (and a probe at {freqs[0]:g} Hz)'}; "
+          f"uptime load {os.getloadavg()[0]:.1f}")
     for label, subject in rig_subjects():
         if args.subject and label not in args.subject:
             continue
         for case, prior in (("calibration right", platform_prior(params)),
                             ("calibration off 20 %", platform_prior(params, OFF)),
                             ("no calibration", None)):
-            rows, fit_ms = run_case(subject, prior, loop_hz)
+            rows, fit_ms = run_case(subject, prior, args.loop_check)
             summarise(f"rig {label}, {case}:", rows, fit_ms, tol, args.verbose)
     return 0
 

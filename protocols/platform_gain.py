@@ -182,13 +182,18 @@ class PlatformGain:
             self.start_fit(frequency_hz)
         if predicted is not None and predicted > 0:
             actual = drive_v_peak / feet_m_s2_peak
-            e = predicted / actual - 1.0
-            self.errors.append((float(frequency_hz), e))
-            spread = self._spread.get(float(frequency_hz))
-            if spread is not None:         # the miss beyond what the fit and the points explain
-                sdl, var = spread
-                excess = math.sqrt(max(0.0, math.log1p(e) ** 2 - var))
-                self._z.append((float(frequency_hz), excess / max(sdl, SDL_FLOOR)))
+            self._realised(float(frequency_hz), predicted / actual - 1.0)
+
+    def _realised(self, f: float, e: float) -> None:
+        """A realised miss ``e`` (predicted / actual - 1) at ``f`` Hz: kept for u, and in units
+        of the local mismatch sd predicted there (beyond what the fit and the point explain)
+        for φ."""
+        self.errors.append((f, e))
+        spread = self._spread.get(f)
+        if spread is not None:
+            sdl, var = spread
+            excess = math.sqrt(max(0.0, math.log1p(e) ** 2 - var))
+            self._z.append((f, excess / max(sdl, SDL_FLOOR)))
 
     def remember_probe(self, frequency_hz: float, drive_v_peak: float, feet_m_s2_peak: float,
                        uncertainty: float, predicted: float | None = None) -> None:
@@ -202,8 +207,7 @@ class PlatformGain:
         self.memory.remember(frequency_hz, drive_v_peak, feet_m_s2_peak)
         self.probes[float(frequency_hz)] = max(SAME_FREQUENCY, float(uncertainty))
         if predicted is not None and predicted > 0:
-            self.errors.append((float(frequency_hz),
-                                predicted / (drive_v_peak / feet_m_s2_peak) - 1.0))
+            self._realised(float(frequency_hz), predicted / (drive_v_peak / feet_m_s2_peak) - 1.0)
 
     # ------------------------------------------------------------------ fitting in the background
     def start_fit(self, toward_hz: float | None = None) -> None:
