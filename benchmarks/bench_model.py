@@ -73,6 +73,7 @@ def one_subject(subject, freqs, label, repeat):
 
     def fresh():          # the kept coefficients dropped: computed again in the call
         m.__dict__.pop("frf_coefficients", None)
+        m.__dict__.pop("_frf", None)
         m.frf_all(freqs)
 
     m.frf_all(freqs)

@@ -114,8 +114,8 @@ class BodyModel:
         f = np.asarray(freq_hz, dtype=float)
         if method == "impedance":
             if f.ndim == 1:
-                return impedance.response(self.frf_coefficients, f)
-            return impedance.response(self.frf_coefficients, f).reshape(f.shape + (13,))
+                return self._frf(f)
+            return self._frf(f).reshape(f.shape + (13,))
         if method == "direct":
             return relative_response_direct(self.mass_kg, self.stiffness_N_per_m,
                                             self.damping_N_s_per_m, f)
@@ -128,6 +128,12 @@ class BodyModel:
         return read_only(impedance.coefficients(
             np.diag(self.mass_kg), [k.stiffness_N_per_m for k in self.springs],
             [k.damping_N_s_per_m for k in self.springs]))
+
+    @functools.cached_property
+    def _frf(self):
+        """The impedance method's evaluation for this model (:func:`impedance.evaluator`):
+        on the half body where left and right are equal, kept."""
+        return impedance.evaluator(self.frf_coefficients)
 
     def transmissibility(self, freq_hz, to: str = "H", method: str = "impedance") -> np.ndarray:
         """Complex absolute acceleration of segment ``to`` over platform acceleration."""

@@ -37,7 +37,7 @@ import math
 
 import numpy as np
 
-from .elements import FREE_NAMES, SPRING_TABLE
+from .elements import BASE_NAMES, FREE_NAMES, SPRING_TABLE
 
 TWO_PI = 2.0 * np.pi
 ROOT = "LT"
@@ -234,21 +234,42 @@ def transmissibility(mass_kg, spring_N_per_m, dashpot_N_s_per_m, freq_hz) -> np.
 def powers_of_s(freq_hz) -> np.ndarray:
     """(3, F) complex: 1, s, s² at s = j 2π f (exact: s² = −ω² + 0j) for the flattened
     ``freq_hz`` (Hz), for :func:`response_at`."""
-    s = (1j * TWO_PI) * np.asarray(freq_hz, dtype=float).reshape(-1)
-    powers = np.empty((3, s.size), complex)
-    powers[0] = 1.0
-    powers[1] = s
-    np.multiply(s, s, powers[2])                    # (0 + jω)² = −ω² + 0j exactly
-    return powers
+    f = np.asarray(freq_hz, dtype=float).reshape(-1)
+    powers = np.zeros((3, 2 * f.size))              # real and imaginary parts side by side
+    powers[0, ::2] = 1.0
+    w = powers[1, 1::2]
+    _mul(f, TWO_PI, w)                              # s = 0 + jω
+    _mul(w, _mul(f, -TWO_PI), powers[2, ::2])      # s² = −ω² + 0j
+    return powers.view(complex)
 
 
 def response(coef, freq_hz) -> np.ndarray:
     """The transmissibility (..., F, 13), FREE_NAMES order, from :func:`coefficients`
-    (30, ..., 3) at the frequencies ``freq_hz`` (flattened, F)."""
+    (30, ..., 3) at the frequencies ``freq_hz`` (flattened, F). A left/right symmetric model
+    (or batch) is evaluated on the half body (:func:`half_coefficients`), any other one on the
+    whole tree."""
+    half = half_coefficients(coef)
     powers = powers_of_s(freq_hz)
-    if coef.ndim == 2 and powers.shape[1] <= BLOCK_POINTS:      # one model, one block
-        return _block(coef, powers)
+    if half is not None:
+        return response_at(half, powers, _half_block)
     return response_at(coef, powers)
+
+
+def evaluator(coef):
+    """``freq_hz -> transmissibility (F, 13)`` for one model's :func:`coefficients` (30, 3),
+    what a model keeps (``BodyModel``): the half body's coefficients computed once where left
+    and right are equal, the whole tree's evaluation otherwise."""
+    half = half_coefficients(coef)
+    if half is None:
+        return lambda freq_hz: response_at(coef, powers_of_s(freq_hz))
+    half = np.ascontiguousarray(half)
+
+    def frf(freq_hz):
+        powers = powers_of_s(freq_hz)
+        if powers.shape[1] <= BLOCK_POINTS:
+            return _half_block(half, powers)
+        return response_at(half, powers, _half_block)
+    return frf
 
 
 #: points (subjects x frequencies) evaluated per block: the working arrays of a block stay in
@@ -257,22 +278,25 @@ def response(coef, freq_hz) -> np.ndarray:
 BLOCK_POINTS = 1024
 
 
-def response_at(coef, powers) -> np.ndarray:
+def response_at(coef, powers, block=None) -> np.ndarray:
     """:func:`response` at the frequencies given by their :func:`powers_of_s` (3, F), which a
-    caller evaluating many models at the same frequencies keeps. Large batches are evaluated in
+    caller evaluating many models at the same frequencies keeps; ``block`` is the evaluation
+    the coefficients are for (default: the whole tree's, :func:`coefficients`; the half
+    body's: ``_half_block`` with :func:`half_coefficients`). Large batches are evaluated in
     blocks of about :data:`BLOCK_POINTS` points."""
+    block = block or _block
     batch, n_f = coef.shape[1:-1], powers.shape[-1]
     n_b = math.prod(batch)
     if n_b * n_f <= BLOCK_POINTS:
-        return _block(coef, powers)
+        return block(coef, powers)
     flat = coef.reshape(coef.shape[0], n_b, 3)
     out = np.empty((n_b, n_f, _N), complex)
     step_b = max(1, BLOCK_POINTS // n_f)
     step_f = min(n_f, BLOCK_POINTS)
     for a in range(0, n_b, step_b):
         for b in range(0, n_f, step_f):
-            out[a:a + step_b, b:b + step_f] = _block(flat[:, a:a + step_b],
-                                                     powers[:, b:b + step_f])
+            out[a:a + step_b, b:b + step_f] = block(flat[:, a:a + step_b],
+                                                    powers[:, b:b + step_f])
     return out.reshape(batch + (n_f, _N))
 
 
@@ -311,3 +335,138 @@ def _block(coef, powers) -> np.ndarray:
     np.multiply(q4, t3, t4)
     out = T.reshape((15,) + T.shape[2:]).take(_UNORDER, 0)     # FREE_NAMES order, node first
     return out.T if out.ndim == 2 else out.transpose(tuple(range(1, out.ndim)) + (0,))
+
+
+# -- the half body: left and right equal ---------------------------------------------------
+#: the mirror pairs (right, left) of FREE_NAMES and of SPRING_TABLE
+MIRROR_MASSES = (("RUA", "LUA"), ("RLA", "LLA"), ("RUL", "LUL"), ("RLL", "LLL"))
+MIRROR_SPRINGS = (("K4", "K5"), ("K6", "K7"), ("K9", "K10"), ("K11", "K12"), ("K13", "K14"))
+#: The half body, rooted at the platform: each mass (the right one of a pair), its neighbour
+#: towards the platform ("" the platform) and the spring between. Where left and right are equal
+#: the response is too (T_left = T_right: the solution is unique and the mirror maps the system
+#: onto itself), so the left masses drop out: the two legs are one chain from the platform to
+#: LT, the arms one branch on UT, and both feet's links to the platform one link. The tree then
+#: has one root, the platform, whose T = 1 is known: eliminating towards it leaves no right-hand
+#: side, and T of a mass is p T of its neighbour with p = a k* / z (z: the mass's dynamic
+#: stiffness with everything beyond it eliminated; a: copies of the neighbour it is linked to).
+#: No sum of terms in the substitution: T is a product of such ratios, exact to rounding even
+#: where it is tiny (Model 2's head).
+HALF = (("RLL", "", "K13"), ("RUL", "RLL", "K11"), ("LT", "RUL", "K9"), ("CT", "LT", "K8"),
+        ("UT", "CT", "K3"), ("N", "UT", "K2"), ("RUA", "UT", "K4"), ("H", "N", "K1"),
+        ("RLA", "RUA", "K6"))
+
+
+def _half_plan():
+    """Check :data:`HALF` against SPRING_TABLE and the mirror; return, per mass, a (copies of
+    its neighbour it is linked to) and b (copies of it that its neighbour is linked to), and
+    for each FREE_NAMES mass its row in HALF."""
+    mirror = {x: y for pair in MIRROR_MASSES + (BASE_NAMES,) for x, y in (pair, pair[::-1])}
+    springs = {name: (upper, lower) for name, upper, lower, _ in SPRING_TABLE}
+    for right, left in MIRROR_SPRINGS:
+        if tuple(mirror.get(n, n) for n in springs[right]) not in (springs[left],
+                                                                    springs[left][::-1]):
+            raise AssertionError(f"{right} and {left} are not mirror images")
+    links = [(u, lo) for u, lo in springs.values()]
+    a, b = [], []
+    for mass, towards, spring in HALF:
+        ends = set(springs[spring])
+        other = towards or next(iter(ends - {mass}), "")
+        if ends != {mass, other} or (not towards and other not in BASE_NAMES):
+            raise AssertionError(f"{spring} does not link {mass} to {towards or 'the platform'}")
+        if not towards:
+            a.append(1), b.append(1)
+            continue
+        pair, own = {towards, mirror.get(towards, towards)}, {mass, mirror.get(mass, mass)}
+        a.append(sum(1 for u, lo in links if {u, lo} & {mass} and {u, lo} & pair))
+        b.append(sum(1 for u, lo in links if {u, lo} & {towards} and {u, lo} & own))
+    names = [m for m, _, _ in HALF]
+    parents = [names.index(t) if t else -1 for _, t, _ in HALF]
+    if parents != [-1, 0, 1, 2, 3, 4, 4, 5, 6] or \
+            sorted(names + [mirror[n] for n in names if n in mirror]) != sorted(FREE_NAMES):
+        raise AssertionError("model.impedance._half_block is written for the chain platform - "
+                             "RLL - RUL - LT - CT - UT, with N - H and RUA - RLA on UT")
+    rows = [names.index(n) if n in names else names.index(mirror[n]) for n in FREE_NAMES]
+    return np.array(a, float), np.array(b, float), np.array(rows)
+
+
+_HALF_A, _HALF_B, _HALF_UNORDER = _half_plan()
+_FREE_INDEX = {x: i for i, x in enumerate(FREE_NAMES)}
+_SPRING_INDEX = {x[0]: j for j, x in enumerate(SPRING_TABLE)}
+_POSITION = {node: p for p, node in enumerate(TREE.nodes)}
+
+
+def _spring_row(j: int) -> int:
+    """Row of :func:`coefficients` holding k + s c of spring ``j`` (SPRING_TABLE index)."""
+    r = TREE.springs.index(j)
+    if r < _N - 1:
+        return _row_of(r + 1, spring=True)
+    return 3 * _G_BLOCK + TREE.ground.start + r - (_N - 1) - TREE.levels[1].start
+
+
+def _mass_row(name: str) -> int:
+    return _row_of(_POSITION[_FREE_INDEX[name]])
+
+
+_HALF_Z_ROWS = np.array([_mass_row(m) for m, _, _ in HALF])
+_HALF_K_ROWS = np.array([_spring_row(_SPRING_INDEX[s]) for _, _, s in HALF])
+_RIGHT_ROWS = np.array([_mass_row(r) for r, _ in MIRROR_MASSES]
+                       + [_spring_row(_SPRING_INDEX[r]) for r, _ in MIRROR_SPRINGS])
+_LEFT_ROWS = np.array([_mass_row(lo) for _, lo in MIRROR_MASSES]
+                      + [_spring_row(_SPRING_INDEX[lo]) for _, lo in MIRROR_SPRINGS])
+#: rows of :func:`half_coefficients`: Z of the 9 masses of HALF, a k* of their links towards
+#: the platform, then a b k*² of the links of HALF[1:] (what eliminating a mass takes from
+#: its neighbour's Z)
+HALF_ROWS = 3 * len(HALF) - 1
+
+
+def half_coefficients(coef):
+    """The half body's coefficients (26, ..., 3) from :func:`coefficients` (30, ..., 3), or
+    None when left and right differ (in any model of the batch: exactly equal values are
+    required, as the model builds them from one set of measurements)."""
+    c = np.asarray(coef)
+    if not np.array_equal(c[_RIGHT_ROWS], c[_LEFT_ROWS]):
+        return None
+    shape = (-1,) + (1,) * (c.ndim - 1)
+    k = c[_HALF_K_ROWS[1:]]                              # k, c, 0 (N/m, N s/m)
+    square = np.empty_like(k)                            # (k + s c)² = k² + 2kc s + c² s²
+    np.multiply(k[..., 0], k[..., 0], square[..., 0])
+    np.multiply(k[..., 0], 2.0 * k[..., 1], square[..., 1])
+    np.multiply(k[..., 1], k[..., 1], square[..., 2])
+    return np.concatenate([c[_HALF_Z_ROWS], c[_HALF_K_ROWS] * _HALF_A.reshape(shape),
+                           square * (_HALF_A * _HALF_B)[1:].reshape(shape)])
+
+
+def _half_block(half, powers) -> np.ndarray:
+    """:func:`response_at` of the half body in one piece, from :func:`half_coefficients`.
+
+    Rows of A (26, ..., F): Z of RLL RUL LT CT UT N RUA H RLA (0-8), a k* (9-17), a b k*² of
+    RUL LT CT UT N RUA H RLA (18-25). Each line is one numpy call on contiguous rows of the same
+    shape for all subjects and frequencies (a call that broadcasts costs twice as much at the
+    protocol's 37 frequencies; the ufuncs are called by name: an operator costs more)."""
+    A = (half @ powers.view(float)).view(complex)   # as in _block
+    z_nu = A[5:7]
+    _sub(z_nu, _div(A[24:26], A[7:9]), z_nu)       # H, RLA onto N, RUA
+    y = _div(A[22:24], z_nu)                       # N and both arms onto UT
+    z_ut = A[4]
+    _sub(z_ut, y[0], z_ut)
+    _sub(z_ut, y[1], z_ut)
+    z_ct = A[3]                                    # down the chain to the feet
+    _sub(z_ct, _div(A[21], z_ut), z_ct)
+    z_lt = A[2]
+    _sub(z_lt, _div(A[20], z_ct), z_lt)
+    z_ul = A[1]                                    # LT onto each upper leg (it has two)
+    _sub(z_ul, _div(A[19], z_lt), z_ul)
+    z_ll = A[0]
+    _sub(z_ll, _div(A[18], z_ul), z_ll)
+    T = _div(A[9:18], A[:9])                       # p: T = p T(towards the platform); T = 1 there
+    chain = T[:5]
+    _accumulate(chain, 0, None, chain)             # RLL RUL LT CT UT: products along the chain
+    ends = T[7:9]
+    _mul(ends, T[5:7], ends)                       # H, RLA: p p of N, RUA
+    upper = T[5:9]
+    _mul(upper, T[4], upper)                       # N RUA H RLA: times T of UT
+    out = T.take(_HALF_UNORDER, 0)                 # FREE_NAMES order, node first
+    return out.T if out.ndim == 2 else out.transpose(tuple(range(1, out.ndim)) + (0,))
+
+
+_mul, _div, _sub, _accumulate = np.multiply, np.divide, np.subtract, np.multiply.accumulate
