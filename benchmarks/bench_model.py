@@ -4,18 +4,24 @@ naive  one 13 x 13 solve per frequency in a Python loop: the dynamic stiffness
        K + jωC − ω²M and the right-hand side (K + jωC) 1 built at each frequency from the
        model's matrices, then ``np.linalg.solve`` (per subject, for a batch);
 direct the same solve batched over the frequencies in one numpy call (for reference);
-fast   the impedance method (model/impedance.py): ``BodyModel.frf_all`` on a built model (its
-       frequency-independent coefficients kept from the first call), and the same including
-       that first computation; for a batch, one ``impedance.transmissibility`` call for all
-       subjects from their masses, springs and dashpots (nothing kept).
+fast   the impedance method (model/impedance.py, on the half body: model/halfbody.py):
+       ``BodyModel.frf_all`` on a built model (its frequency-independent coefficients and
+       evaluator kept from the first call), and the same including that first computation; for
+       a batch, one ``impedance.transmissibility`` call for all subjects from their masses,
+       springs and dashpots (nothing kept).
 
 Cases: one subject (us-50th-male, Model 3) at the standard protocol's 37 frequencies and at a
 dense grid (2000 frequencies, 0.5-80 Hz); a batch of 200 perturbed subjects (every
 measurement and the mass scaled by ±5 %, uniformly at random; 200 is the prediction band's
-default) at the 37 frequencies and at 400 frequencies. Each time is the best of repeated
-calls, warm (as timeit measures); the methods take turns in rounds of 5 calls, so load on a
-shared machine hits them alike. The largest
-relative difference of the fast result to the direct solve is printed beside (target 1e-9).
+default) at the 37 frequencies and at 400 frequencies. The methods take turns in rounds (15
+for the protocol's grid), so load on a shared machine hits them alike; in each round a
+method's time per call is the best of a few runs of many calls in a row, warm (as timeit
+measures); printed per method are the min and the median over the rounds, and the ratio naive
+/ fast of each round, its min and median.
+What is shared: each side gets the model built (naive: its M, K, C matrices; fast: the model's
+kept coefficients and evaluator, or, for "1st call", nothing kept); neither keeps anything per
+frequency grid. The largest relative difference of the fast result to the direct solve is
+printed beside (target 1e-9).
 
 Run: python benchmarks/bench_model.py
 """
@@ -48,49 +54,69 @@ def naive(M, K, C, freqs):
     return out
 
 
-def interleaved(fns, repeat, inner=5):
-    """Best time (s) of each function: ``repeat`` rounds, each calling every function ``inner``
-    times in a row (a function's first call after another's runs with cold caches: the best of
-    the row is its warm time, as timeit measures; the rounds spread the machine's load over
-    all functions alike)."""
-    best = [np.inf] * len(fns)
-    for _ in range(repeat):
-        for i, fn in enumerate(fns):
-            for _ in range(inner):
+def rounds(fns, repeat, calls):
+    """Time (s) per call of each function, (repeat, len(fns)): ``repeat`` rounds in which the
+    functions take turns (so the machine's load hits them alike, and the rounds show how the
+    figures spread). ``calls[i] = (number, best_of)``: in a round, function i's time is the
+    best of ``best_of`` runs of ``number`` calls in a row, divided by ``number`` (as timeit
+    measures: warm, the timer's own cost spread over the calls)."""
+    t = np.empty((repeat, len(fns)))
+    for r in range(repeat):
+        for i, (fn, (number, best_of)) in enumerate(zip(fns, calls)):
+            best = np.inf
+            for _ in range(best_of):
                 t0 = time.perf_counter()
-                fn()
-                best[i] = min(best[i], time.perf_counter() - t0)
-    return best
+                for _ in range(number):
+                    fn()
+                best = min(best, (time.perf_counter() - t0) / number)
+            t[r, i] = best
+    return t
 
 
 def max_rel(a, d):
     return float(np.max(np.abs(a - d) / np.abs(d)))
 
 
-def one_subject(subject, freqs, label, repeat):
+def report(label, names, t, scale_unit):
+    """Print each method's min and median time over the rounds and, for every method after the
+    first (the naive loop), the ratio naive / method per round, its min and median; return
+    the (min, median) ratio of the second (the fast method)."""
+    scale, unit = scale_unit
+    digits = 1 if t.min() * scale >= 10 else 3
+    print(f"{label} ({t.shape[0]} rounds)")
+    print(f"  {'':16s}{'min':>12s}{'median':>12s}     naive / this per round: min, median")
+    ratios = []
+    for i, name in enumerate(names):
+        lo, med = t[:, i].min() * scale, np.median(t[:, i]) * scale
+        line = f"  {name:16s}{lo:9.{digits}f} {unit}{med:9.{digits}f} {unit}"
+        if i:
+            r = t[:, 0] / t[:, i]
+            ratios.append((float(r.min()), float(np.median(r))))
+            line += f"     {r.min():6.1f}x {np.median(r):6.1f}x"
+        print(line)
+    return ratios[[n.startswith("fast") for n in names[1:]].index(True)]
+
+
+def one_subject(subject, freqs, label, repeat, calls):
     m = build_model(subject, variant=3)
     M, K, C = m.mass_kg, m.stiffness_N_per_m, m.damping_N_s_per_m
 
-    def fresh():          # the kept coefficients dropped: computed again in the call
+    def fresh():          # what the model keeps dropped: computed again in the call
         m.__dict__.pop("frf_coefficients", None)
         m.__dict__.pop("_frf", None)
         m.frf_all(freqs)
 
     m.frf_all(freqs)
-    t_naive, t_direct, t_fast, t_first = interleaved(
-        [lambda: naive(M, K, C, freqs), lambda: m.frf_all(freqs, method="direct"),
-         lambda: m.frf_all(freqs), fresh], repeat)
+    t = rounds([lambda: naive(M, K, C, freqs), lambda: m.frf_all(freqs, method="direct"),
+                lambda: m.frf_all(freqs), fresh], repeat, calls)
     d = m.frf_all(freqs, method="direct")
     rel = max(max_rel(m.frf_all(freqs), d), max_rel(naive(M, K, C, freqs), d))
-    n = freqs.size
-    print(f"{label}: one subject, {n} frequencies x 13 masses")
-    print(f"  naive loop     {t_naive * 1e3:9.3f} ms")
-    print(f"  direct solve   {t_direct * 1e3:9.3f} ms  ({t_naive / t_direct:6.1f}x naive)")
-    print(f"  fast, kept     {t_fast * 1e3:9.3f} ms  ({t_naive / t_fast:6.1f}x naive)")
-    print(f"  fast, 1st call {t_first * 1e3:9.3f} ms  ({t_naive / t_first:6.1f}x naive, "
-          f"coefficients computed in the call)")
+    ratio = report(f"{label}: one subject, {freqs.size} frequencies x 13 masses, per call",
+                   ["naive loop", "direct solve", "fast, kept", "fast, 1st call"], t,
+                   (1e6, "us") if freqs.size < 100 else (1e3, "ms"))
+    print("  (1st call: the model's coefficients and evaluator computed in the call)")
     print(f"  max relative difference to the direct solve {rel:.1e}")
-    return t_naive / t_fast, rel
+    return ratio, rel
 
 
 def perturbed(subject, n, rng):
@@ -119,17 +145,16 @@ def batch(models, freqs, label, repeat):
     def fast():
         return impedance.transmissibility(masses, springs, dashpots, freqs)
 
-    t_naive, t_fast = interleaved([naive_all, fast], repeat, inner=1)   # long calls
+    t = rounds([naive_all, fast], repeat, [(1, 1), (5, 3)])   # the naive loop: long calls
     T = fast()
     rel = max(max_rel(T[i], relative_response_direct(*mats[i], freqs))
               for i in range(0, len(models), max(1, len(models) // 20)))
     n = len(models) * freqs.size
-    print(f"{label}: {len(models)} subjects x {freqs.size} frequencies x 13 masses")
-    print(f"  naive loop     {t_naive * 1e3:9.1f} ms  {n / t_naive:12,.0f} points/s")
-    print(f"  fast, batch    {t_fast * 1e3:9.1f} ms  {n / t_fast:12,.0f} points/s  "
-          f"({t_naive / t_fast:6.1f}x naive)")
+    ratio = report(f"{label}: {len(models)} subjects x {freqs.size} frequencies x 13 masses, "
+                   "per call", ["naive loop", "fast, batch"], t, (1e3, "ms"))
+    print(f"  fast: {n / np.median(t[:, 1]):,.0f} points/s (median)")
     print(f"  max relative difference to the direct solve {rel:.1e} (every 10th subject)")
-    return t_naive / t_fast, rel
+    return ratio, rel
 
 
 def main() -> int:
@@ -139,15 +164,19 @@ def main() -> int:
     protocol = np.asarray(load_protocol("standard").frequencies_hz)
     dense = np.linspace(0.5, 80.0, 2000)
     ratios = {}
-    ratios["single, 37"] = one_subject(subject, protocol, "standard protocol", 60)
-    ratios["single, 2000"] = one_subject(subject, dense, "dense grid", 4)
+    ratios["1 x 37"] = one_subject(subject, protocol, "standard protocol", 15,
+                                   [(2, 5), (10, 5), (100, 5), (20, 5)])
+    ratios["1 x 2000"] = one_subject(subject, dense, "dense grid", 5,
+                                     [(1, 3), (1, 3), (10, 3), (10, 3)])
     models, rejected = perturbed(subject, 200, np.random.default_rng(0))
     print(f"({rejected} perturbed draws refused as geometrically impossible)")
-    ratios["batch 200, 37"] = batch(models, protocol, "standard protocol", 3)
-    ratios["batch 200, 400"] = batch(models, np.linspace(0.5, 80.0, 400), "dense grid", 1)
-    worst = min(r for r, _ in ratios.values())
+    ratios["200 x 37"] = batch(models, protocol, "standard protocol", 5)
+    ratios["200 x 400"] = batch(models, np.linspace(0.5, 80.0, 400), "dense grid", 3)
+    worst = min(r[0] for r, _ in ratios.values())
     err = max(e for _, e in ratios.values())
-    print("fast vs naive: " + ", ".join(f"{k} {r:.0f}x" for k, (r, _) in ratios.items())
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())} at the end")
+    print("fast vs naive (min / median over rounds): "
+          + ", ".join(f"{k} {lo:.0f}x / {med:.0f}x" for k, ((lo, med), _) in ratios.items())
           + f"; lowest {worst:.1f}x (target >= {TARGET:.0f}x): "
           + ("MET" if worst >= TARGET else "NOT MET")
           + f"; max relative difference to the direct solve {err:.1e} (target 1e-9): "

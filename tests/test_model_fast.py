@@ -1,10 +1,14 @@
 """The fast frequency response (impedance method) against the direct 13 x 13 solve; the modal
 form (poles, residues, decay times) as the one home used by the plan."""
+import sys
+import threading
+
 import numpy as np
 import pytest
 
-from model import build_model, impedance, modes, shipped_subjects
+from model import build_model, halfbody, impedance, modes, shipped_subjects
 from model.body import relative_response_direct
+from model.elements import FREE_NAMES, assemble
 
 ALL = [(sid, v) for sid in sorted(shipped_subjects()) for v in (1, 2, 3, 4)]
 GRID = np.concatenate([np.linspace(0.05, 80.0, 1500), [87.02, 127.70, 200.0]])
@@ -144,3 +148,142 @@ def test_damping_model_keeps_masses_and_springs_and_changes_only_the_dashpots():
     assert np.allclose(kept, general, rtol=1e-13, atol=0)
     assert np.allclose(kept[0], dm.model.frf_all(f), rtol=1e-13, atol=0)
     assert not np.allclose(kept[1], kept[0], rtol=1e-3)
+
+
+# -- the half body (left and right equal) and the whole tree ---------------------------------
+
+def _whole_tree(m, f):
+    return impedance.response_at(m.frf_coefficients, impedance.powers_of_s(f))
+
+
+@pytest.mark.parametrize("key", ALL)
+def test_every_shipped_model_is_evaluated_on_the_half_body_and_equals_the_whole_tree(models, key):
+    """Every shipped model is left/right symmetric, so its kept evaluation is the half body's;
+    it is the whole tree's evaluation to rounding (both to 1e-9 of the direct solve above)."""
+    m = models[key]
+    assert halfbody.coefficients(m.frf_coefficients) is not None
+    half, whole = m.frf_all(GRID), _whole_tree(m, GRID)
+    f = GRID[:impedance.BLOCK_POINTS]                 # one block: the very same numbers
+    assert np.array_equal(m.frf_all(f), halfbody.block(halfbody.coefficients(m.frf_coefficients),
+                                                        impedance.powers_of_s(f)))
+    assert (np.abs(half - whole) / np.abs(whole)).max() < (1e-12 if key[1] != 2 else 1e-10)
+    assert np.array_equal(half[:, FREE_NAMES.index("RUL")], half[:, FREE_NAMES.index("LUL")])
+
+
+@pytest.mark.parametrize("key", ALL)
+def test_half_body_arithmetic_adds_only_rounding(models, key):
+    """The half body's evaluation in double against the same evaluation in extended precision
+    from the same coefficients and the same s = jω: 1e-12 relative at every output and
+    frequency (1e-13 measured); for Model 2, whose upper-body responses fall to 1e-10 of the
+    input at 200 Hz, 1e-10 (3e-11 measured). What the direct solve and this evaluation differ
+    from the exact answer by there (up to 4e-8) is the double coefficients', not the method's."""
+    m = models[key]
+    half = halfbody.coefficients(m.frf_coefficients)
+    s = impedance.powers_of_s(GRID)[1].astype(np.clongdouble)      # the same s = jω
+    h = half.astype(np.longdouble)
+    values = h[:, 0:1] + h[:, 1:2] * s + h[:, 2:3] * (s * s)
+    extended = halfbody.from_values(values.astype(np.clongdouble))
+    fast = m.frf_all(GRID)
+    assert (np.abs(fast - extended) / np.abs(extended)).max() < (1e-12 if key[1] != 2 else 1e-10)
+
+
+def test_model2_head_above_40_hz_against_the_direct_solve_and_the_exact_answer(models):
+    """Model 2's head above 40 Hz (|T| 3e-5 down to 1e-7: the tissue-modulus torso isolates it), up
+    to the dense grid's 80 Hz, for every subject: within 1e-8 of the direct solve, and off the
+    exact answer (the refined solve) by no more than twice as much as the direct solve is."""
+    f = np.linspace(40.0, 80.0, 161)
+    head = FREE_NAMES.index("H")
+    for sid in sorted(shipped_subjects()):
+        m = models[(sid, 2)]
+        fast, direct = m.frf_all(f)[:, head], m.frf_all(f, method="direct")[:, head]
+        ref = refined_direct(m, f)[:, head]
+        assert np.abs(ref).max() < 1e-4
+        assert (np.abs(fast - direct) / np.abs(direct)).max() < 1e-8
+        err_fast = (np.abs(fast - ref) / np.abs(ref)).max()
+        err_direct = (np.abs(direct - ref) / np.abs(ref)).max()
+        assert err_fast < 1e-8 and err_fast <= max(2 * err_direct, 1e-9)
+
+
+def _asymmetric(m, side_scale=1.01):
+    """masses, springs, dashpots of ``m`` with the left leg's masses and springs 1 % heavier
+    and stiffer (a model no measurement set gives; the whole tree must serve it)."""
+    mass = np.diag(m.mass_kg).copy()
+    k = np.array([s.stiffness_N_per_m for s in m.springs])
+    c = np.array([s.damping_N_s_per_m for s in m.springs])
+    for name in ("LUL", "LLL"):
+        mass[FREE_NAMES.index(name)] *= side_scale
+    for j, s in enumerate(m.springs):
+        if s.name in ("K10", "K12", "K14"):
+            k[j] *= side_scale
+    return mass, k, c
+
+
+def _direct(mass, k, c, f):
+    return relative_response_direct(np.diag(mass), assemble(k), assemble(c), f)
+
+
+@pytest.mark.parametrize("key", [("us-50th-male", 3), ("in-subject-mj", 2), ("in-50th-male", 4)])
+def test_a_model_whose_left_and_right_differ_is_evaluated_on_the_whole_tree(models, key):
+    mass, k, c = _asymmetric(models[key])
+    coef = impedance.coefficients(mass, k, c)
+    assert halfbody.coefficients(coef) is None
+    f = GRID[GRID <= 80.0]
+    T = impedance.evaluator(coef)(f)
+    assert np.array_equal(T, impedance.transmissibility(mass, k, c, f))
+    d = _direct(mass, k, c, f)
+    normwise = np.linalg.norm(T - d, axis=1) / np.linalg.norm(d, axis=1)
+    assert normwise.max() < 1e-9
+    if key[1] != 2:
+        assert (np.abs(T - d) / np.abs(d)).max() < 1e-9
+    rul, lul = FREE_NAMES.index("RUL"), FREE_NAMES.index("LUL")
+    assert not np.allclose(T[:, rul], T[:, lul], rtol=1e-4)       # the sides do differ
+
+
+def test_a_batch_with_one_asymmetric_model_is_evaluated_on_the_whole_tree(models):
+    ms = [models[("us-50th-male", 3)], models[("in-50th-male", 1)]]
+    sym = [(np.diag(x.mass_kg), [s.stiffness_N_per_m for s in x.springs],
+            [s.damping_N_s_per_m for s in x.springs]) for x in ms]
+    asym = _asymmetric(ms[1])
+    f = np.linspace(1.0, 60.0, 37)
+    both = impedance.transmissibility(*(np.stack([a, b]) for a, b in zip(sym[0], asym)), f)
+    assert np.allclose(both[0], ms[0].frf_all(f), rtol=1e-12, atol=0)
+    assert np.allclose(both[1], _direct(*asym, f), rtol=1e-9, atol=0)
+    stacked = [np.stack([a, b]) for a, b in zip(*sym)]    # both symmetric: the half body
+    assert halfbody.coefficients(impedance.coefficients(*stacked)) is not None
+    symmetric = impedance.transmissibility(*stacked, f)
+    for i, x in enumerate(ms):
+        assert np.allclose(symmetric[i], x.frf_all(f), rtol=1e-13, atol=0)
+
+
+def test_the_kept_evaluation_returns_new_arrays_and_serves_threads_alike(models):
+    """BodyModel's evaluator reuses its working arrays per grid size and thread: every call
+    returns a new array (an earlier result is not touched by a later call), a change of grid
+    size or a second thread gets its own, and each result equals a fresh evaluation."""
+    m = build_model("us-50th-male", variant=3)
+    f37, f50 = np.linspace(2.0, 80.0, 37), np.linspace(0.5, 60.0, 50)
+    first = m.frf_all(f37)
+    kept = first.copy()
+    second = m.frf_all(f37 * 1.01)
+    assert np.array_equal(first, kept) and not np.shares_memory(first, second)
+    expect = {n: models[("us-50th-male", 3)].frf_all(f) for n, f in ((37, f37), (50, f50))}
+    assert np.array_equal(m.frf_all(f50), expect[50]) and np.array_equal(m.frf_all(f37), expect[37])
+    results, errors = [], []
+
+    def work(f, n):
+        try:
+            for _ in range(300):
+                results.append(np.array_equal(m.frf_all(f), expect[n]))
+        except Exception as exc:         # pragma: no cover - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=work, args=a) for a in ((f37, 37), (f50, 50), (f37, 37))]
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)           # threads switch inside evaluations
+    try:
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    finally:
+        sys.setswitchinterval(interval)
+    assert not errors and len(results) == 900 and all(results)
