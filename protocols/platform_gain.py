@@ -26,7 +26,10 @@ each point ± ``SIGMA_POINT`` and weighted toward the next step's frequency
 model everywhere it follows it near the next prediction), plus the prior; the parameters'
 covariance from the Jacobian. A prediction is the nearest point's measured value times the
 form's ratio between the two frequencies (the residual of a real plant, e.g. amplifier
-compression and the drive's sample hold, varies slowly).
+compression and the drive's sample hold, varies slowly), and ``TREND`` (half) of the
+residual's slope over the two nearest points extrapolated (offline, in-50th-male on the
+us-50th-male model: 19 -> 22 of 37 steps within 0.8 %, in-subject-mj 15 -> 19; a full slope
+overshoots the residual's waves).
 
 **Uncertainty** ``u`` (a fraction, meant to bound the miss: the step runner glides to the
 prediction only when ``u`` is small and sizes its approach so that a miss within ``u`` never
@@ -78,6 +81,7 @@ PHI_GAIN = 3.0            # φ: this x the largest of the last PHI_LAST misses i
 PHI_LAST = 3              # local sd predicted for them, within PHI_MIN..PHI_MAX (1 before
 PHI_MIN, PHI_MAX = 0.02, 10.0   # any miss is known)
 SDL_FLOOR = 0.005         # a miss is counted in units of at least this local sd
+TREND = 0.5               # share of the residual's slope over the last two points extrapolated
 
 _NAMES = ("ln_s", "M", "k", "c", "mu", "ln_lambda")
 _SCALE = np.array([0.1, 50.0, 3e4, 300.0, 0.2, 0.1])
@@ -261,10 +265,24 @@ class PlatformGain:
         q = fit.q
         lz = np.log(self._shape(q, np.array([f, near])))
         ln_g = math.log(pts[near]) + lz[0] - lz[1]
+        ln_g += self._trend(q, f, near)
         u = self._uncertainty(fit, f, near)
         if distance_oct > 1.0 and self.platform is None:   # no prior: nothing holds the form
             u = max(u, UNKNOWN)
         return math.exp(ln_g), min(u, UNKNOWN)
+
+    def _trend(self, q: np.ndarray, f: float, near: float) -> float:
+        """The form's residual (ln of measured / form) over the two points nearest ``f``,
+        its slope over ln f extrapolated from ``near`` to ``f`` by ``TREND`` (a subject unlike
+        the model leaves a residual that runs on smoothly from step to step)."""
+        pts = self.memory.points
+        if TREND <= 0 or len(pts) < 2:
+            return 0.0
+        f1, f2 = sorted(pts, key=lambda x: abs(math.log(x / f)))[:2]
+        if abs(math.log(f1 / f2)) < 1e-6:
+            return 0.0
+        r = np.log([pts[f1], pts[f2]]) - np.log(self._shape(q, np.array([f1, f2])))
+        return TREND * float(r[0] - r[1]) / math.log(f1 / f2) * math.log(f / near)
 
     def _uncertainty(self, fit: _Fit, f: float, near: float) -> float:
         """u (fraction): COVERAGE x the standard deviation of the ratio of the form between
@@ -287,8 +305,7 @@ class PlatformGain:
         u = COVERAGE * math.sqrt(var_fit + (phi * sdl) ** 2)
         recent = [abs(e) for fe, e in self.errors[-2:] if abs(math.log2(f / fe)) <= 1.0]
         if recent:                       # the last miss, and by as much more as it grew
-            u = max(u, REALISED * max(recent[-1] + max(0.0, recent[-1] - recent[0]),
-                                      max(recent)))
+            u = max(u, REALISED * (recent[-1] + max(0.0, recent[-1] - recent[0])))
         return max(u, MIN_UNCERTAINTY)
 
     def _mapp(self, f: np.ndarray, ln_lambda: float) -> np.ndarray:
