@@ -41,9 +41,10 @@ ratio is sensitive to every parameter; large after a few points with a wrong cal
 a further ``φ`` x (``LOCAL_MU``, ``LOCAL_LN_LAMBDA``) on μ, ln λ that no fit removes (large
 where the model's apparent mass changes fast with frequency: the body's resonance near 6 Hz,
 the lightly damped arm mode near 28 Hz). ``φ`` is learnt from the misses: ``PHI_GAIN`` x the
-largest of the last ``PHI_LAST`` realised misses beyond what (1) and (2) explained, in units
-of the local sd predicted for them (1 before any miss: a subject like the model misses far
-below that sd and is soon trusted, one unlike it is not). And ``u`` is at least ``REALISED``
+rms of the last ``PHI_LAST`` realised misses beyond what (1) and (2) explained over the rms of
+the local sd predicted for them (pooled: a step where the model barely differs locally does
+not blow it up; 1 before any miss: a subject like the model misses far below that sd and is
+soon trusted, one unlike it is not). And ``u`` is at least ``REALISED``
 x the last miss within an octave plus its growth over the one before (a subject's misses
 run in sequence and may grow: 3, 8, 17, 24 % at 5.5-7 Hz for in-subject-mj on the
 us-50th-male model), at least ``MIN_UNCERTAINTY``; without a calibration ``UNKNOWN`` beyond an
@@ -77,7 +78,7 @@ LOCAL_MU = 0.05           # the model's shape mismatch near a frequency, at unit
 LOCAL_LN_LAMBDA = 0.03    # μ and ln λ not learnt by the fit (the subject is not the model)
 COVERAGE = 2.0            # u is this many standard deviations of the prediction
 REALISED = 2.0            # ... and at least this x the misses of the last two steps nearby
-PHI_GAIN = 3.0            # φ: this x the largest of the last PHI_LAST misses in units of the
+PHI_GAIN = 3.0            # φ: this x the rms of the last PHI_LAST misses over the rms of the
 PHI_LAST = 3              # local sd predicted for them, within PHI_MIN..PHI_MAX (1 before
 PHI_MIN, PHI_MAX = 0.02, 10.0   # any miss is known)
 SDL_FLOOR = 0.005         # a miss is counted in units of at least this local sd
@@ -141,7 +142,7 @@ class PlatformGain:
             self._lg = np.log(self._grid)
         self.probes: dict[float, float] = {}   # probed frequency (Hz) -> its uncertainty
         self._spread: dict[float, float] = {}     # Hz -> the local-mismatch sd predicted there
-        self._z: list[tuple[float, float]] = []   # (Hz, realised miss / that sd)
+        self._z: list[tuple[float, float, float]] = []   # (Hz, miss beyond the fit, that sd)
         self.last_source = "none"               # what the last prediction rested on
         self._prior_q, self._prior_sd = self._prior()
         self._fit: _Fit | None = None
@@ -197,7 +198,7 @@ class PlatformGain:
         if spread is not None:
             sdl, var = spread
             excess = math.sqrt(max(0.0, math.log1p(e) ** 2 - var))
-            self._z.append((f, excess / max(sdl, SDL_FLOOR)))
+            self._z.append((f, excess, max(sdl, SDL_FLOOR)))
 
     def remember_probe(self, frequency_hz: float, drive_v_peak: float, feet_m_s2_peak: float,
                        uncertainty: float, predicted: float | None = None) -> None:
@@ -300,8 +301,13 @@ class PlatformGain:
         var_fit = max(0.0, float(grad @ fit.cov @ grad)) + SIGMA_POINT ** 2   # + the point's own
         sdl = math.hypot(grad[4] * LOCAL_MU, grad[5] * LOCAL_LN_LAMBDA)
         self._spread[f] = (sdl, var_fit)
-        recent = [z for fz, z in self._z[-PHI_LAST:] if abs(math.log2(f / fz)) <= 1.0]
-        phi = min(PHI_MAX, max(PHI_MIN, PHI_GAIN * max(recent))) if recent else 1.0
+        recent = [(x, d) for fz, x, d in self._z[-PHI_LAST:] if abs(math.log2(f / fz)) <= 1.0]
+        if not recent:
+            phi = 1.0
+        else:               # pooled: the steps where the mismatch shows most weigh most
+            phi = PHI_GAIN * math.sqrt(sum(x * x for x, _ in recent)
+                                       / sum(d * d for _, d in recent))
+        phi = min(PHI_MAX, max(PHI_MIN, phi))
         u = COVERAGE * math.sqrt(var_fit + (phi * sdl) ** 2)
         recent = [abs(e) for fe, e in self.errors[-2:] if abs(math.log2(f / fe)) <= 1.0]
         if recent:                       # the last miss, and by as much more as it grew

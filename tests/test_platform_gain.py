@@ -103,7 +103,7 @@ def test_a_wrong_calibration_is_less_trusted_but_safe():
     0.8 %), u is larger than with the right one, and no miss passes u."""
     right = bench.summarise("", *bench.run_case("us-50th-male", RIGHT), TOL, show=False)
     off = bench.summarise("", *bench.run_case("us-50th-male", OFF), TOL, show=False)
-    assert off["mean_u"] > 2 * right["mean_u"]
+    assert off["mean_u"] > 1.5 * right["mean_u"]
     assert off["dishonest"] == 0 and off["over"] == 0
     assert off["within08"] >= 0.75
 
