@@ -22,7 +22,7 @@ prediction was over-confident). Cases: each subject with the platform's calibrat
 and off by 20 % (M +20 %, k -20 %, c +20 %, force per volt -20 %, still claiming 5 %), and
 without a calibration.
 
-Run: python benchmarks/bench_prediction.py [--verbose] [--loop-check first|rule]
+Run: python benchmarks/bench_prediction.py [--verbose] [--loop-check rule|first] [--noise 0.001]
 One summary line per case: within 0.8 % / 1 % (share of the 36-37 predicted steps), the
 share that lands under the step runner's policy, |error| > u (honesty), overshoots, mean u,
 and the fit times (median / max, ms).
@@ -98,18 +98,24 @@ def platform_prior(params: RigParams, off=(1.0, 1.0, 1.0, 1.0), rel=0.05) -> Pla
                          params.damping_N_s_per_m * off[2], params.force_per_volt_N * off[3], rel)
 
 
-def replay(plant: TruePlant, mass, freqs, target, tol, loop_hz, prior, verbose=False):
-    """Per step (f, predicted, true, u, source, fit ms) as the step runner feeds the predictor."""
+def replay(plant: TruePlant, mass, freqs, target, tol, loop_hz, prior, noise=0.0, seed=0):
+    """Per step (f, predicted, true, u, source), and the fit times (ms), as the step runner
+    feeds the predictor; ``noise``: relative sd of each measured feet level (seeded)."""
+    rng = np.random.default_rng(seed)
+
+    def measured(a: float) -> float:
+        return a * (1.0 + noise * rng.standard_normal())
+
     pg = PlatformGain(mass, platform=prior)
     t0 = time.perf_counter()           # with a calibration the first point starts a fit
-    pg.remember(loop_hz, LOOP_CHECK_V_PEAK, plant.feet_at(loop_hz, LOOP_CHECK_V_PEAK))
+    pg.remember(loop_hz, LOOP_CHECK_V_PEAK, measured(plant.feet_at(loop_hz, LOOP_CHECK_V_PEAK)))
     pg.wait_fit(30.0)
     rows, fit_ms = [], [(time.perf_counter() - t0) * 1e3]
     f1 = freqs[0]
     g, u = pg.predict(f1)
     if f1 != loop_hz and not (g is not None and u <= OPT.glide_uncertainty * tol):
         v = PROBE_FRACTION * target * (g if g is not None else 1.0)   # the first step's probe
-        pg.remember_probe(f1, v, plant.feet_at(f1, v), 0.002,
+        pg.remember_probe(f1, v, measured(plant.feet_at(f1, v)), max(0.002, 2 * noise),
                           predicted=g if pg.last_source == "physical" else None)
     for i, f in enumerate(freqs):
         pg.wait_fit(30.0)
@@ -120,12 +126,13 @@ def replay(plant: TruePlant, mass, freqs, target, tol, loop_hz, prior, verbose=F
         if g is None:
             g = float("nan")
         rows.append((f, g, true, u, source))
-        pg.remember(f, v, target)
+        a = measured(target)
+        pg.remember(f, v, a)
         t0 = time.perf_counter()
         pg.start_fit(freqs[i + 1] if i + 1 < len(freqs) else None)
         pg.wait_fit(30.0)
         fit_ms.append((time.perf_counter() - t0) * 1e3)
-        pg.remember(f, v, target, predicted=g if source == "physical" else None)
+        pg.remember(f, v, a, predicted=g if source == "physical" else None)
     return rows, fit_ms
 
 
@@ -176,16 +183,16 @@ def standard_case():
     return freqs, prot.level_m_s2_peak, prot.level_tolerance, predicting
 
 
-def run_case(subject, prior: PlatformPrior | None, loop_check: str = "rule"):
+def run_case(subject, prior: PlatformPrior | None, loop_check: str = "rule", noise: float = 0.0):
     """Replay one rig subject on the standard protocol, the loop check where the step runner
     makes it (``"rule"``: ``safety.loop_check_frequency``, then the first step's probe) or at
     the first step's frequency (``"first"``: that step is then left out of the figures):
-    (rows, fit times ms), see :func:`summarise`."""
+    ``noise``: relative sd of each measured level. (rows, fit times ms), see :func:`summarise`."""
     freqs, target, tol, predicting = standard_case()
     loop_hz = freqs[0] if loop_check == "first" else loop_check_frequency(
         freqs, lambda f: complex(predicting.transmissibility(f, to="H")))
     rows, fit_ms = replay(TruePlant(subject), predicting.apparent_mass_kg, freqs, target, tol,
-                          loop_hz, prior)
+                          loop_hz, prior, noise)
     if loop_hz == freqs[0]:           # the first step is where the loop check measured
         rows = rows[1:]
     return rows, fit_ms
@@ -200,6 +207,8 @@ def main(argv=None) -> int:
                          "frequency where its prediction is not trusted; default) or at the "
                          "first step's frequency")
     ap.add_argument("--subject", action="append", help="only these rig subjects (labels)")
+    ap.add_argument("--noise", type=float, default=0.0,
+                    help="relative sd of each measured feet level (e.g. 0.001; default 0)")
     args = ap.parse_args(argv)
     freqs, target, tol, predicting = standard_case()
     loop_hz = freqs[0] if args.loop_check == "first" else loop_check_frequency(
@@ -208,6 +217,7 @@ def main(argv=None) -> int:
     print(f"predicting model {PREDICTING}; {len(freqs)} steps {freqs[0]:g}-{freqs[-1]:g} Hz, "
           f"tolerance ±{tol:.0%}, landing window ±{LAND_FRACTION * tol:.1%}; loop check at "
           f"{loop_hz:g} Hz{'' if loop_hz == freqs[0] else f' (and a probe at {freqs[0]:g} Hz)'}; "
+          f"measured levels ± {args.noise:.2%} (sd); "
           f"uptime load {os.getloadavg()[0]:.1f}")
     for label, subject in rig_subjects():
         if args.subject and label not in args.subject:
@@ -215,7 +225,7 @@ def main(argv=None) -> int:
         for case, prior in (("calibration right", platform_prior(params)),
                             ("calibration off 20 %", platform_prior(params, OFF)),
                             ("no calibration", None)):
-            rows, fit_ms = run_case(subject, prior, args.loop_check)
+            rows, fit_ms = run_case(subject, prior, args.loop_check, args.noise)
             summarise(f"rig {label}, {case}:", rows, fit_ms, tol, args.verbose)
     return 0
 

@@ -45,12 +45,14 @@ rms of the last ``PHI_LAST`` realised misses beyond what (1) and (2) explained o
 the local sd predicted for them (pooled: a step where the model barely differs locally does
 not blow it up; 1 before any miss: a subject like the model misses far below that sd and is
 soon trusted, one unlike it is not). And ``u`` is at least ``REALISED``
-x the last miss within an octave plus its growth over the one before (a subject's misses
-run in sequence and may grow: 3, 8, 17, 24 % at 5.5-7 Hz for in-subject-mj on the
-us-50th-male model), at least ``MIN_UNCERTAINTY``; without a calibration ``UNKNOWN`` beyond an
+x the last miss within an octave grown as it grew over the one before (plus the growth, or
+times the ratio up to 3: a subject's misses run in sequence and grow through the resonance,
+1, 3, 8, 14 % at 5-6.5 Hz for in-subject-mj on the us-50th-male model), at least ``MIN_UNCERTAINTY``; without a calibration ``UNKNOWN`` beyond an
 octave from any point. Offline replay (``benchmarks/bench_prediction.py``) against the
 simulated rig's plant: no replayed subject with a calibration (right or 20 % off) gets a first
-drive above target x (1 + tolerance) at any step.
+drive above target x (1 + tolerance) at any step, with the measured levels exact or ± 0.1 %
+(at ± 0.2 % one step does: in-subject-mj at 5.5 Hz, the onset of a resonance the model
+misses, +2.6 %).
 Units: Hz, V peak, m/s² peak, kg, N/m, N s/m.
 """
 from __future__ import annotations
@@ -311,7 +313,10 @@ class PlatformGain:
         u = COVERAGE * math.sqrt(var_fit + (phi * sdl) ** 2)
         recent = [abs(e) for fe, e in self.errors[-2:] if abs(math.log2(f / fe)) <= 1.0]
         if recent:                       # the last miss, and by as much more as it grew
-            u = max(u, REALISED * (recent[-1] + max(0.0, recent[-1] - recent[0])))
+            last, before = recent[-1], recent[0]
+            grown = max(last + max(0.0, last - before),
+                        last * min(3.0, last / max(before, SDL_FLOOR)))
+            u = max(u, REALISED * grown)
         return max(u, MIN_UNCERTAINTY)
 
     def _mapp(self, f: np.ndarray, ln_lambda: float) -> np.ndarray:

@@ -70,24 +70,26 @@ def test_prior_predicts_from_the_loop_check_alone(model_mass, subject):
     assert abs(g / (plant.drive_for(2.5, 2.942) / 2.942) - 1) <= u
 
 
-def test_the_predicted_subject_lands_and_u_is_honest():
+@pytest.mark.parametrize("noise", [0.0, 0.001])
+def test_the_predicted_subject_lands_and_u_is_honest(noise):
     """The rig subject is the model: >= 80 % of the standard protocol's steps land (the drive
-    the step runner sets from the prediction and u is within 0.8 % of the need) and no miss
-    exceeds u."""
-    rows, fit_ms = bench.run_case("us-50th-male", RIGHT)
+    the step runner sets from the prediction and u is within 0.8 % of the need), with the
+    measured levels exact or ± 0.1 %, and no miss exceeds u."""
+    rows, fit_ms = bench.run_case("us-50th-male", RIGHT, noise=noise)
     s = bench.summarise("", rows, fit_ms, TOL, show=False)
-    assert s["within08"] == 1.0
+    assert s["within08"] >= 0.97
     assert s["lands"] >= 0.8, s["lands"]
     assert s["dishonest"] == 0 and s["over"] == 0
 
 
+@pytest.mark.parametrize("noise", [0.0, 0.001])
 @pytest.mark.parametrize("subject", ["in-50th-male", "in-subject-mj"])
 @pytest.mark.parametrize("prior", [RIGHT, OFF], ids=["right", "off20"])
-def test_a_subject_unlike_the_model_never_overshoots(subject, prior):
+def test_a_subject_unlike_the_model_never_overshoots(subject, prior, noise):
     """A lighter rig subject (the model's shape misses it by up to ±10 %) and a calibration
-    right or 20 % off: u bounds the realised misses (at most two steps beyond it) and no first
-    drive of a step passes target x (1 + tolerance)."""
-    rows, fit_ms = bench.run_case(subject, prior)
+    right or 20 % off, the measured levels exact or ± 0.1 %: u bounds the realised misses (at
+    most two steps beyond it) and no first drive of a step passes target x (1 + tolerance)."""
+    rows, fit_ms = bench.run_case(subject, prior, noise=noise)
     s = bench.summarise("", rows, fit_ms, TOL, show=False)
     assert s["over"] == 0
     assert s["dishonest"] <= 2, [(r[0], e, u) for r, e, u in zip(rows, s["errors"], s["u"])
