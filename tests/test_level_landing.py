@@ -92,6 +92,26 @@ abort_band_db = 1.0
 """
 
 
+def assert_slew_rule(log, prot) -> int:
+    """Every drive change of the fake controller's command ``log`` was sent with a slew within
+    max(v, v_before) x f / 8 (the 8-cycle rule at the frequency then); the number of changes."""
+    freq, slew, volt = 0.0, prot.ramp_rate_v_per_s, 0.0
+    changes = 0
+    for cmd in log:
+        head, _, arg = cmd.partition(" ")
+        if head == "FREQ":
+            freq = float(arg)
+        elif head == "VOLT:SLEW":
+            slew = float(arg)
+        elif head == "VOLT":
+            v = float(arg)
+            if freq > 0 and v != volt:
+                assert slew <= max(v, volt) * freq / 8.0 * (1 + 1e-6) + 0.01, (cmd, slew, freq)
+                changes += 1
+            volt = v
+    return changes
+
+
 def test_large_frequency_jump_lands_with_slew_rule_and_no_overshoot(tmp_path):
     path = tmp_path / "jump.toml"
     path.write_text(textwrap.dedent(PROTOCOL))
@@ -114,21 +134,7 @@ def test_large_frequency_jump_lands_with_slew_rule_and_no_overshoot(tmp_path):
     assert jump.frequency_hz == 15.0 and jump.level_updates == 0  # landed at once
     assert sum(s.level_updates == 0 for s in steps) >= 2
     # the 8-cycle rule: every drive change was sent with slew <= max(v, v_before) * f / 8
-    freq, slew, volt = 0.0, prot.ramp_rate_v_per_s, 0.0
-    changes = 0
-    for cmd in rig.exciter.log:
-        head, _, arg = cmd.partition(" ")
-        if head == "FREQ":
-            freq = float(arg)
-        elif head == "VOLT:SLEW":
-            slew = float(arg)
-        elif head == "VOLT":
-            v = float(arg)
-            if freq > 0 and v != volt:
-                assert slew <= max(v, volt) * freq / 8.0 * (1 + 1e-6) + 0.01, (cmd, slew, freq)
-                changes += 1
-            volt = v
-    assert changes >= len(steps)
+    assert assert_slew_rule(rig.exciter.log, prot) >= len(steps)
     # never above target + tolerance on the way (the fake has no transients: peaks are levels)
     peak = max(np.max(np.abs(b.feet_m_s2)) for b in sink.of(R.RawBlock))
     assert peak <= target * (1 + tol) + 4 * 0.005
@@ -226,15 +232,4 @@ def test_first_step_rests_on_a_probe_at_its_own_frequency(tmp_path):
     first = sink.of(R.StepResult)[0]
     assert first.frequency_hz == 2.0 and first.level_updates == 0
     assert abs(first.level_error_fraction) <= 0.01
-    freq, slew, volt = 0.0, prot.ramp_rate_v_per_s, 0.0
-    for cmd in rig.exciter.log:
-        head, _, arg = cmd.partition(" ")
-        if head == "FREQ":
-            freq = float(arg)
-        elif head == "VOLT:SLEW":
-            slew = float(arg)
-        elif head == "VOLT":
-            v = float(arg)
-            if freq > 0 and v != volt:
-                assert slew <= max(v, volt) * freq / 8.0 * (1 + 1e-6) + 0.01, (cmd, slew, freq)
-            volt = v
+    assert assert_slew_rule(rig.exciter.log, prot) >= 3
