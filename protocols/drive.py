@@ -9,6 +9,9 @@ trip), the Block's clipping flag, then every safety condition (``protocols.safet
 loops of ticks measured in rig time (:meth:`Drive.run_for`), so the heartbeat and the checks
 never stop while the engine waits.
 
+A measurement window (:class:`MeasureWindow`, ``Drive.window``) keeps its samples as blocks are
+read, also while the drive already moves on (its samples were acquired before the command).
+
 Drive changes (:meth:`Drive.set_drive`, :meth:`Drive.move_to`, :meth:`Drive.ramp_out`) wait
 for the controller's ramp to end and then catch up with the rig's 'now'
 (:meth:`Drive.catch_up`), so no fit ever sees samples from before the command.
@@ -53,6 +56,40 @@ class StopRequest:
         return self._set
 
 
+class MeasureWindow:
+    """Samples ``first`` (inclusive) to ``end`` (exclusive, may grow) of the stream, kept as
+    :meth:`Drive.tick` reads them while it is the drive's ``window`` (feet, head m/s²)."""
+
+    def __init__(self, first: int, end: int, fs: float):
+        self.first, self.end, self.fs = int(first), int(end), float(fs)
+        self._feet: list[np.ndarray] = []
+        self._head: list[np.ndarray] = []
+        self.n = 0                        # samples kept so far (from ``first`` on, contiguous)
+
+    def add(self, first_sample: int, feet: np.ndarray, head: np.ndarray) -> None:
+        lo = max(0, self.first + self.n - first_sample)
+        hi = min(len(feet), self.end - first_sample)
+        if hi > lo:
+            self._feet.append(np.asarray(feet[lo:hi], float))
+            self._head.append(np.asarray(head[lo:hi], float))
+            self.n += hi - lo
+
+    @property
+    def complete(self) -> bool:
+        return self.first + self.n >= self.end
+
+    @property
+    def seconds(self) -> float:
+        """The window's length as set (read or not), s."""
+        return (self.end - self.first) / self.fs
+
+    def feet(self) -> np.ndarray:
+        return np.concatenate(self._feet) if self._feet else np.zeros(0)
+
+    def head(self) -> np.ndarray:
+        return np.concatenate(self._head) if self._head else np.zeros(0)
+
+
 class Drive:
     """Block loop and drive commands of one session (see the module doc).
 
@@ -80,6 +117,7 @@ class Drive:
         self.target = 0.0                 # feet target of the current step, m/s² peak (0: none)
         self.output_is_on = False
         self.slew = self.ramp_rate        # slew last sent to the controller, V/s
+        self.window: MeasureWindow | None = None   # a measurement window still being read
 
     @property
     def rig_time_s(self) -> float:
@@ -101,6 +139,8 @@ class Drive:
                                      np.asarray(blk.head_m_s2, float), self.drive if on else 0.0,
                                      self.freq if on else 0.0, int(blk.lost_samples)))
         self.exposure.add(blk.feet_m_s2, motion=on and self.drive > 0)
+        if self.window is not None:
+            self.window.add(blk.first_sample, blk.feet_m_s2, blk.head_m_s2)
         # the plan's bounds on the rig's 'now', before the poll: a loop that lags beyond the
         # watchdog's time must not feed the controller's watchdog
         self.bound.observe(self.front(), self.samples, on)
@@ -238,10 +278,11 @@ class Drive:
         step at 2 Hz in 0.8 s overshot the level by 35 %. Sent only when it changes."""
         slew = self.ramp_rate
         if self.freq > 0:
-            slew = min(slew, max(v, self.drive, self.high_v_peak) * self.freq
-                       / self.opt.ramp_cycles)
-            if final:
-                slew /= self.opt.final_slew_factor
+            # the end of a raise at 1 / final_slew_factor of the 8-cycle rate (the ringing at
+            # a ramp's end scales with its slew relative to that rate); where the protocol's
+            # ramp rate is already that slow (high frequencies) it is not slowed further
+            cycles = self.opt.ramp_cycles * (self.opt.final_slew_factor if final else 1.0)
+            slew = min(slew, max(v, self.drive, self.high_v_peak) * self.freq / cycles)
         slew = max(slew, 0.01)
         if abs(slew - self.slew) > 1e-6 * slew:
             self.ex.set_slew(slew)

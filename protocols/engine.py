@@ -99,7 +99,9 @@ class SweepEngine:
         self.level = LevelLoop(self.drive, options, protocol.limits, self.max_drive)
         self.steps = StepRunner(self.drive, self.level, self.emitter, self.exposure, self.plan,
                                 self.first, predict, estimate, options, self.max_drive,
-                                loading, platform_prior(rig.config.platform))
+                                loading, platform_prior(rig.config.platform),
+                                may_premove=lambda: not (self.pause.is_set()
+                                                         or self.stop_request.is_set()))
         self.rests = Rests(self.drive, self.emitter, operator or Operator(), self.pause, options)
         self.emergency = EmergencyStop(self.drive, self.emitter, options,
                                        quiet_m_s2=0.05 * self.plan[self.first].level_m_s2_peak)

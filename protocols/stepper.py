@@ -27,12 +27,13 @@ Units: Hz, m/s² peak, V peak, s of rig time.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
 
 from protocols import records as R
-from protocols.drive import Drive
+from protocols.drive import Drive, MeasureWindow
 from protocols.emitter import Emitter
 from protocols.estimate import StepEstimate, fit_amplitude, fit_last_cycles, whole_cycles
 from protocols.exposure import ExposureMeter
@@ -69,6 +70,22 @@ def loop_check_allowance_s(plan: Sequence[Step], first: int, predict: Callable[[
     return total
 
 
+@dataclass
+class Move:
+    """A step's move as planned: the prediction (``g`` V per m/s² peak, uncertainty ``u``,
+    what it rests on), the drive it needs (``need``) and the drive moved to (``v``, V peak),
+    gliding or approaching from below; ``change``: the relative drive change it made."""
+
+    index: int
+    g: float
+    u: float
+    source: str
+    need: float
+    v: float
+    glide: bool
+    change: float = 0.0
+
+
 class StepRunner:
     """Runs the loop check and the plan's steps on ``drive`` (see the module doc)."""
 
@@ -76,7 +93,8 @@ class StepRunner:
                  plan: Sequence[Step], first: int, predict: Callable[[float], complex],
                  estimate: Estimator, options: EngineOptions, max_drive_v_peak: float,
                  loading: Callable[[float], complex] | None = None,
-                 platform: PlatformPrior | None = None):
+                 platform: PlatformPrior | None = None,
+                 may_premove: Callable[[], bool] = lambda: True):
         self.drive, self.level, self.emitter, self.exposure = drive, level, emitter, exposure
         self.plan, self.first, self.predict = tuple(plan), int(first), predict
         self.estimate_fn, self.opt = estimate, options
@@ -85,6 +103,8 @@ class StepRunner:
         self.results: list[R.StepResult] = []
         self._motion_mark = 0.0           # motion time (s) at the end of the last step's window
         self._fit_spread = 1.0            # the last approach fit's two windows: relative spread
+        self.may_premove = may_premove    # False: a pause or stop is asked (do not move on)
+        self._premoved: Move | None = None   # the next step's move, made as this one ended
 
     # ------------------------------------------------------------------ loop check
     def loop_check(self) -> None:
@@ -164,34 +184,20 @@ class StepRunner:
         d, opt = self.drive, self.opt
         f, target, tol = step.frequency_hz, step.level_m_s2_peak, step.tolerance
         land = LevelController(target, opt.land_fraction * tol, self.max_drive_v_peak)
-        self.gains.wait_fit(opt.fit_wait_wall_s)
-        g, u = self.gains.predict(f)                  # V per m/s² peak, its uncertainty
-        source = self.gains.last_source
-        if g is None:                                 # nothing converged yet: from the probe
-            g = self.opt.probe_drive_v_peak / target
-        need = target * g
-        trusted = u <= opt.glide_uncertainty * tol
-        if trusted and need > self.max_drive_v_peak * (1 + 1e-9):
-            raise UnreachableStep(f"drive saturation: {need:.2f} V peak would be needed at "
-                                  f"{f:g} Hz (max drive {self.max_drive_v_peak:g} V)", "drive_max")
-        # trusted, or an honest uncertainty up to approach_uncertainty: glide to the highest
-        # drive that cannot pass target x (1 + tolerance) for a miss within u (the prediction
-        # itself where u is within the tolerance; the settle's level check then updates a
-        # miss); a prediction that rests on (almost) nothing: from below
-        glide = trusted or u <= opt.approach_uncertainty
-        top = need * min(1.0, (1.0 + tol) / (1.0 + u))
-        v = min(top if glide else need * (1.0 - u), self.max_drive_v_peak)
-        d.target = target
-        self.emitter.event("step", f"step {step.index + 1}/{len(self.plan)}: {f:g} Hz",
-                           index=step.index, frequency_hz=f, predicted_drive_v_peak=need,
-                           prediction_uncertainty=u)
-        self.level.check_new_frequency(f, v, g * (1.0 - min(u, 0.5)),
-                                       abs(complex(self.predict(f))) * self._head_margin(f))
-        before = d.drive if d.output_is_on else 0.0
-        d.move_to(f, v)
-        change = abs(d.drive - before) / max(d.drive, before, 1e-12)
+        mv, self._premoved = self._premoved, None
+        if mv is not None and not (mv.index == step.index and d.output_is_on and d.freq == f
+                                   and d.drive == mv.v):
+            mv = None                  # moved there while the last step ended, and still there
+        if mv is None:
+            mv = self._plan_move(step)
+            self._emit_step(step, mv)
+            self._check_move(step, mv)
+            self._move(step, mv)
+        else:
+            self._emit_step(step, mv)
+        g, u, source, change = mv.g, mv.u, mv.source, mv.change
         updates = 0
-        if not glide:
+        if not mv.glide:
             # from below: one update from a level fit at this frequency (up to x50: it rests on
             # a measurement here, unless that level is below 1 % of the target or 5x the noise
             # of the loop check: then the drive only doubles); the settle's own level check
@@ -225,13 +231,118 @@ class StepRunner:
         self.gains.remember(f, d.drive, a)           # landed: fit meanwhile (while measuring)
         later = self.plan[step.index + 1:]
         self.gains.start_fit(later[0].frequency_hz if later else None)
-        est, first, n, measure_s = self._measure(step)
-        # a realised error of the physical form (not of a probe's or the memory's guess)
-        self.gains.remember(f, d.drive, est.feet_m_s2_peak,
-                            predicted=g if source == "physical" else None)
-        control_s = max(0.0, self.exposure.motion_s - self._motion_mark - step.settle_s - measure_s)
-        self._motion_mark = self.exposure.motion_s
-        return self._step_result(step, est, updates, step.settle_s, measure_s, first, n, control_s)
+        return self._measure_and_record(step, g if source == "physical" else None, updates)
+
+    def _measure_and_record(self, step: Step, predicted: float | None,
+                            updates: int) -> R.StepResult:
+        """Measure (``_measure``), and where the next step follows at once (no rest before it,
+        no pause or stop asked: ``may_premove``) move to it as soon as the measurement window
+        has ended on the rig's clock, before the engine has read its last samples: on the
+        simulated rig at ``--speed max`` the rig runs up to ``daq.timing.LEAD_S`` (0.3 s)
+        ahead of the samples read, and each step boundary cost that much motion at the old
+        level, measuring nothing. The window's last samples (acquired before the move's first
+        command) are read during the move (``Drive.window``) and the step is recorded then.
+        ``predicted``: the physical form's V per m/s² for this step (its realised error is
+        remembered, from the samples read when the next step is predicted)."""
+        d, f = self.drive, step.frequency_hz
+        drive_v = d.drive
+        w = self._measure(step)
+        est = self._estimate(w.feet(), w.head(), f, w.first)
+        self.gains.remember(f, drive_v, est.feet_m_s2_peak, predicted=predicted)
+        motion_end = self.exposure.motion_s + max(0, w.end - d.samples) / d.fs
+        control_s = max(0.0, motion_end - self._motion_mark - step.settle_s - w.seconds)
+        self._motion_mark = motion_end
+        nxt = self._premove_target(step, est)
+        try:
+            if nxt is not None:
+                self._move(*nxt)
+                self._premoved = nxt[1]
+            while not w.complete:                     # no move: the window's last samples
+                d.tick()
+        except BaseException:
+            self._record_quietly(step, w, drive_v, updates, control_s, motion_end)
+            raise
+        finally:
+            d.window = None
+        est = self._estimate(w.feet(), w.head(), f, w.first)
+        return self._step_result(step, est, updates, step.settle_s, w.seconds, w.first, w.n,
+                                 control_s, drive_v, w.end, motion_end)
+
+    def _record_quietly(self, step: Step, w: MeasureWindow, drive_v: float, updates: int,
+                        control_s: float, exposure_s: float) -> None:
+        """A fault while moving on to the next step: the step is recorded when its window had
+        been read to its end (else it is not complete: its samples are in the recording's raw
+        data, and no estimate over part of a window is passed off as the step's), never
+        hiding the fault."""
+        if not w.complete:
+            return
+        try:
+            est = self._estimate(w.feet(), w.head(), step.frequency_hz, w.first)
+            self._step_result(step, est, updates, step.settle_s, w.n / self.drive.fs, w.first,
+                              w.n, control_s, drive_v, w.first + w.n, exposure_s)
+        except Exception:  # noqa: BLE001 - the fault being raised is what matters
+            pass
+
+    def _premove_target(self, step: Step, est: StepEstimate) -> tuple[Step, Move] | None:
+        """(next step, its move) when the next step follows at once and its move is allowed
+        now (a refusal is left to the step itself, after this one is recorded), else None."""
+        k = step.index + 1
+        if k >= len(self.plan) or self.plan[k].rest_before_s > 0 or not self.may_premove():
+            return None
+        nxt = self.plan[k]
+        t = est.transmissibility / max(abs(complex(self.predict(step.frequency_hz))), 1e-12)
+        try:
+            mv = self._plan_move(nxt)
+            self._check_move(nxt, mv, (step.frequency_hz, t))
+        except (UnreachableStep, SafetyFault):
+            return None
+        return nxt, mv
+
+    def _plan_move(self, step: Step) -> Move:
+        """The drive ``step`` is moved to: predicted (V per m/s² and its uncertainty), glide or
+        approach (see the module doc); UnreachableStep where a trusted prediction needs more
+        than the drive ceiling."""
+        opt = self.opt
+        f, target, tol = step.frequency_hz, step.level_m_s2_peak, step.tolerance
+        self.gains.wait_fit(opt.fit_wait_wall_s)
+        g, u = self.gains.predict(f)                  # V per m/s² peak, its uncertainty
+        source = self.gains.last_source
+        if g is None:                                 # nothing converged yet: from the probe
+            g = self.opt.probe_drive_v_peak / target
+        need = target * g
+        trusted = u <= opt.glide_uncertainty * tol
+        if trusted and need > self.max_drive_v_peak * (1 + 1e-9):
+            raise UnreachableStep(f"drive saturation: {need:.2f} V peak would be needed at "
+                                  f"{f:g} Hz (max drive {self.max_drive_v_peak:g} V)", "drive_max")
+        # trusted, or an honest uncertainty up to approach_uncertainty: glide to the highest
+        # drive that cannot pass target x (1 + tolerance) for a miss within u (the prediction
+        # itself where u is within the tolerance; the settle's level check then updates a
+        # miss); a prediction that rests on (almost) nothing: from below
+        glide = trusted or u <= opt.approach_uncertainty
+        top = need * min(1.0, (1.0 + tol) / (1.0 + u))
+        v = min(top if glide else need * (1.0 - u), self.max_drive_v_peak)
+        return Move(step.index, g, u, source, need, v, glide)
+
+    def _emit_step(self, step: Step, mv: Move) -> None:
+        self.emitter.event("step", f"step {step.index + 1}/{len(self.plan)}: {step.frequency_hz:g} Hz",
+                           index=step.index, frequency_hz=step.frequency_hz,
+                           predicted_drive_v_peak=mv.need, prediction_uncertainty=mv.u)
+
+    def _check_move(self, step: Step, mv: Move,
+                    measured: tuple[float, float] | None = None) -> None:
+        """Before moving: the feet and head levels the move can give within the limits
+        (SafetyFault); ``measured``: (Hz, measured / predicted |T|) of a step not yet in
+        ``results`` (the one ending now)."""
+        f = step.frequency_hz
+        self.level.check_new_frequency(f, mv.v, mv.g * (1.0 - min(mv.u, 0.5)),
+                                       abs(complex(self.predict(f))) * self._head_margin(f, measured))
+
+    def _move(self, step: Step, mv: Move) -> None:
+        d = self.drive
+        d.target = step.level_m_s2_peak
+        before = d.drive if d.output_is_on else 0.0
+        d.move_to(step.frequency_hz, mv.v)
+        mv.change = abs(d.drive - before) / max(d.drive, before, 1e-12)
 
     def _approach_fit(self, f: float) -> float:
         """The feet level (m/s² peak) at an approach's drive, for the update to the target:
@@ -265,16 +376,21 @@ class StepRunner:
         """A step was skipped (the engine ramped the drive down): the next step's level
         control counts from here."""
         self._motion_mark = self.exposure.motion_s
+        self._premoved = None
 
-    def _head_margin(self, f: float) -> float:
+    def _head_margin(self, f: float, measured: tuple[float, float] | None = None) -> float:
         """How much more the head moved than predicted at the nearest measured step (measured /
-        predicted |T|, at least 1): the predicted head level at ``f`` is scaled by it."""
-        done = [r for r in self.results if r.predicted_transmissibility > 0
+        predicted |T|, at least 1): the predicted head level at ``f`` is scaled by it.
+        ``measured``: (Hz, ratio) of a step measured but not yet in ``results``."""
+        done = [(r.frequency_hz, r.transmissibility / r.predicted_transmissibility)
+                for r in self.results if r.predicted_transmissibility > 0
                 and math.isfinite(r.transmissibility)]
+        if measured is not None and math.isfinite(measured[1]):
+            done.append(measured)
         if not done:
             return 1.0
-        r = min(done, key=lambda r: abs(math.log(r.frequency_hz / f)))
-        return max(1.0, r.transmissibility / r.predicted_transmissibility)
+        _f, ratio = min(done, key=lambda x: abs(math.log(x[0] / f)))
+        return max(1.0, ratio)
 
     def _resettle_s(self, step: Step, change: float) -> float:
         """The settle after a small level update (relative drive change ``change``), s. A linear
@@ -330,20 +446,36 @@ class StepRunner:
             return math.nan
         return fit_amplitude(feet[len(feet) - n:], self.drive.fs, f)
 
-    def _measure(self, step: Step) -> tuple[StepEstimate, int, int, float]:
-        """(estimate, first sample, samples, dwell s) of the measurement window."""
+    def _measure(self, step: Step) -> MeasureWindow:
+        """The measurement window, read until its end has passed on the rig's clock (the
+        acquisition's 'now', ``Drive.front``), not necessarily read to its end: ``Drive.window``
+        keeps its samples as they are read (:meth:`_measure_and_record`). At least
+        ``Step.measure_min_s`` (whole cycles); with a target uncertainty longer (in
+        ``uncertainty_check_s``, at least a cycle, up to ``measure_max_s``) while the estimate
+        over the samples read, scaled to the window's length (a fit's uncertainty falls as
+        1/sqrt(samples)), misses it."""
         d, f = self.drive, step.frequency_hz
-        feet, head, first = d.collect(step.measure_min_s, Phase.MEASURE)
-        est = self._estimate(feet, head, f, first)
-        while step.target_uncertainty is not None and \
-                est.u_transmissibility > step.target_uncertainty * est.transmissibility and \
-                len(feet) / d.fs < step.measure_max_s - 1e-9:
-            more = min(self.opt.uncertainty_check_s, step.measure_max_s - len(feet) / d.fs)
-            more = max(more, 1.0 / f)
-            fe, he, _ = d.collect(more, Phase.MEASURE)
-            feet, head = np.concatenate((feet, fe)), np.concatenate((head, he))
-            est = self._estimate(feet, head, f, first)
-        return est, first, len(feet), len(feet) / d.fs
+        d.set_phase(Phase.MEASURE)
+        w = MeasureWindow(d.samples, d.samples + int(round(step.measure_min_s * d.fs)), d.fs)
+        d.window = w
+        self._read_window(w, f)
+        while step.target_uncertainty is not None and w.seconds < step.measure_max_s - 1e-9:
+            est = self._estimate(w.feet(), w.head(), f, w.first)
+            scaled = est.u_transmissibility * math.sqrt(w.n / max(w.end - w.first, 1))
+            if not scaled > step.target_uncertainty * est.transmissibility:
+                break
+            more = min(self.opt.uncertainty_check_s, step.measure_max_s - w.seconds)
+            w.end += int(round(max(more, 1.0 / f) * d.fs))
+            self._read_window(w, f)
+        return w
+
+    def _read_window(self, w: MeasureWindow, f: float) -> None:
+        """Read blocks until the window is read to its end, or its end is past the rig's 'now'
+        and at least half of it (and a whole cycle of ``f``) has been read."""
+        d = self.drive
+        while not w.complete and (d.front() < w.end or 2 * w.n < w.end - w.first
+                                  or whole_cycles(w.n, d.fs, f) == 0):
+            d.tick()
 
     def _estimate(self, feet: np.ndarray, head: np.ndarray, f: float, first: int) -> StepEstimate:
         """Whole cycles of the window (from its start) through the estimator. The window holds
@@ -352,7 +484,8 @@ class StepRunner:
         return self.estimate_fn(feet[:n], head[:n], self.drive.fs, f, first_sample=first)
 
     def _step_result(self, step: Step, est: StepEstimate, updates: int, settle_s: float,
-                     measure_s: float, first: int, n: int, control_s: float) -> R.StepResult:
+                     measure_s: float, first: int, n: int, control_s: float, drive_v: float,
+                     end_sample: int, exposure_s: float) -> R.StepResult:
         d = self.drive
         t = complex(self.predict(step.frequency_hz))
         err = est.feet_m_s2_peak / step.level_m_s2_peak - 1.0
@@ -362,11 +495,11 @@ class StepRunner:
             transmissibility=est.transmissibility, phase_deg=est.phase_deg,
             u_transmissibility=est.u_transmissibility, u_phase_deg=est.u_phase_deg,
             predicted_transmissibility=abs(t), predicted_phase_deg=math.degrees(np.angle(t)),
-            drive_v_peak=d.drive, level_updates=updates, level_error_fraction=err,
+            drive_v_peak=drive_v, level_updates=updates, level_error_fraction=err,
             settle_s=settle_s, measure_s=measure_s, level_control_s=control_s, snr_db=est.snr_db,
             snr_feet_db=est.snr_feet_db, thd_feet=est.thd_feet, thd_head=est.thd_head,
-            first_sample=first, last_sample=first + n - 1, rig_time_s=d.rig_time_s,
-            exposure_s=self.exposure.motion_s)
+            first_sample=first, last_sample=first + n - 1, rig_time_s=end_sample / d.fs,
+            exposure_s=exposure_s)
         self.results.append(res)
         if abs(err) > step.tolerance:
             self.emitter.event("warning", f"step {step.index}: feet level {err:+.1%} off the "
