@@ -309,14 +309,23 @@ class Drive:
         modes ring (on the simulated rig up to 6.5 % above the level at once, near the body's
         modes and the loaded platform's), so the level is reached from below. One catch-up at
         the end: the samples read before it are the previous settings', so none is taken for
-        the new step's."""
+        the new step's. Before a raise by more than ``switch_raise`` the change is made at most
+        at ``switch_fraction`` x the old drive (the old state's ringing, see the code)."""
         self.set_phase(Phase.RAMP)
         if not self.output_is_on:
             self.output_on(frequency_hz, v)
             return
         dip = self.opt.glide_dip if frequency_hz != self.freq else 0.0
-        if v * (1.0 - dip) < self.drive:
-            self.set_drive(v * (1.0 - dip), catch_up=False)
+        # a large raise after the change: the old steady state (at the target) rings on at the
+        # new frequency, whose own level at the old drive is lower and of another phase; near a
+        # lightly damped mode (the loaded platform's, ~2.5 Hz on the simulated rig) the sum
+        # passed the target by 15 % at 2.5 -> 3 Hz (in-50th-male on the us-50th-male model); so
+        # the change is made at most at switch_fraction of the old drive
+        low = v * (1.0 - dip)
+        if dip > 0 and v > self.drive * (1.0 + self.opt.switch_raise):
+            low = min(low, self.drive * self.opt.switch_fraction)
+        if low < self.drive:
+            self.set_drive(low, catch_up=False)
         self.ex.set_frequency(frequency_hz)
         self.freq = frequency_hz
         if v > self.drive:

@@ -22,7 +22,7 @@ class EngineOptions:
                                        # settle is within this fraction of the tolerance
     glide_uncertainty: float = 3.0     # a step glides straight to its level while the
                                        # prediction's uncertainty is within this x the tolerance
-    approach_uncertainty: float = 0.3  # beyond it (and for a prediction that rests on almost
+    approach_uncertainty: float = 0.6  # beyond it (and for a prediction that rests on almost
                                        # nothing, platform_gain.UNKNOWN) a step approaches its
                                        # level from below, prediction x (1 - u), and fits first;
                                        # within it, it glides to prediction x (1 + tol) / (1 + u)
@@ -36,6 +36,11 @@ class EngineOptions:
     ramp_timeout_s: float = 2.0        # a ramp may take this much longer than slew predicts
     glide_dip: float = 0.1             # a frequency change with the drive on, and a large
                                        # raise, end this fraction below the new drive first
+    switch_raise: float = 0.25         # a frequency change followed by a raise of more than
+    switch_fraction: float = 0.7       # this is made at most at this x the old drive: the old
+                                       # steady state rings on after the change (up to +15 %
+                                       # at 2.5 -> 3 Hz on the simulated rig, the loaded
+                                       # platform's mode, without it)
     final_slew_factor: float = 2.0     # the last glide_dip of a raise at 1/this of the slew
     ramp_cycles: float = 8.0           # a full-scale drive change takes at least this many cycles
     uncertainty_check_s: float = 0.5   # re-estimate the dwell's uncertainty this often

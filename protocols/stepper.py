@@ -210,8 +210,8 @@ class StepRunner:
                 updates = 1
         settle_s, early = step.settle_s, True
         while True:
-            a, gross = self._settle(step, land, check_early=early, seconds=settle_s,
-                                    change=change)
+            a, gross, waited_s = self._settle(step, land, check_early=early, seconds=settle_s,
+                                              change=change)
             if not gross and land.within(a):
                 break
             if updates >= opt.max_level_updates:
@@ -221,12 +221,19 @@ class StepRunner:
             self.emitter.event("level", f"level {land.error(a):+.1%} off the target "
                                f"{'early in' if gross else 'at the end of'} the settle: updating")
             # a miss: one update from that fit, then the settle (and its level check) again;
-            # after a small update only as long as its own transient needs (_resettle_s)
+            # after a small update only as long as its own transient needs (_resettle_s). A
+            # gross miss early in the settle that followed the move: a linear plant's transients
+            # add, so the settle needs what the move's still needs (the settle less the part
+            # waited) or what the update's own needs, whichever is longer
             before = d.drive
             self.level.update(land, a)
             updates += 1
             change = abs(d.drive - before) / max(d.drive, before, 1e-12)
-            settle_s = step.settle_s if gross else self._resettle_s(step, d.drive / before - 1.0)
+            after = self._resettle_s(step, d.drive / before - 1.0)
+            if gross and settle_s >= step.settle_s:
+                settle_s = max(step.settle_s - waited_s, after)
+            else:
+                settle_s = step.settle_s if gross else after
             early = settle_s >= step.settle_s
         self.gains.remember(f, d.drive, a)           # landed: fit meanwhile (while measuring)
         later = self.plan[step.index + 1:]
@@ -409,10 +416,10 @@ class StepRunner:
         return min(step.settle_s, max(least, fraction * step.settle_s))
 
     def _settle(self, step: Step, land: LevelController, check_early: bool,
-                seconds: float | None = None, change: float = 0.0) -> tuple[float, bool]:
+                seconds: float | None = None, change: float = 0.0) -> tuple[float, bool, float]:
         """Wait ``seconds`` (default ``step.settle_s``) at the current drive, checking the
         level inside it:
-        (feet m/s² peak over the end of the settle, gross miss seen early). With
+        (feet m/s² peak over the end of the settle, gross miss seen early, s waited). With
         ``check_early`` the first ``level_settle`` + ``level_fit`` of it are a level fit (phase
         LEVEL, outside the abort band's watch); a level beyond ``gross_fraction`` x the
         tolerance there ends the settle at once (it would only be waited out to be updated)."""
@@ -432,12 +439,12 @@ class StepRunner:
             # rig at 2.5 Hz: +4 % after a 60 % change that had landed); only beyond that a miss
             gross = max(opt.gross_fraction * step.tolerance, 0.15 * change)
             if math.isfinite(a) and abs(land.error(a)) > gross:
-                return a, True
+                return a, True, len(feet) / d.fs
         if left > 0.5 / d.fs:
             feet, _h, _ = d.collect(left, Phase.SETTLE)
             parts.append(feet)
         feet = np.concatenate(parts) if parts else np.zeros(0)
-        return self._fit_end(feet, f, min(total, max(fit_s, 0.5 * total))), False
+        return self._fit_end(feet, f, min(total, max(fit_s, 0.5 * total))), False, len(feet) / d.fs
 
     def _fit_end(self, feet: np.ndarray, f: float, seconds: float) -> float:
         """Feet amplitude (m/s² peak) over the last whole cycles of the last ``seconds``."""

@@ -233,3 +233,35 @@ def test_first_step_rests_on_a_probe_at_its_own_frequency(tmp_path):
     assert first.frequency_hz == 2.0 and first.level_updates == 0
     assert abs(first.level_error_fraction) <= 0.01
     assert assert_slew_rule(rig.exciter.log, prot) >= 3
+
+
+def test_a_large_raise_after_a_frequency_change_is_made_from_a_lowered_drive(tmp_path):
+    """2 Hz -> 5 Hz needs twice the drive (the body's resonance loads the platform): the
+    frequency change is made at most at switch_fraction of the old drive (the old steady state
+    rings on at the new frequency), then the drive rises to the new level by the slew rule."""
+    path = tmp_path / "raise.toml"
+    path.write_text(textwrap.dedent(PROTOCOL.replace(
+        "values_hz = [5.0, 5.5, 6.0, 6.5, 7.0, 7.5, 8.0, 15.0]", "values_hz = [2.0, 5.0]")))
+    prot = load_protocol(path)
+    plan = make_plan(prot)
+    rig = FakeRig(gain=plant_gain, t=default_t, noise=0.005)
+    sink = ListSink()
+    st = R.SessionStarted("s1", prot.name, "2026-01-01T00:00:00+00:00", "0", 1000.0, "", "", "",
+                          {}, tuple(s.to_dict() for s in plan))
+    opt = EngineOptions()
+    eng = SweepEngine(rig, plan, [sink], protocol=prot, predict=default_t, started=st,
+                      options=opt, loading=subject_mass)
+    end = eng.run()
+    assert end.status == "completed", end.reason
+    first, second = sink.of(R.StepResult)
+    assert second.drive_v_peak > first.drive_v_peak * (1 + opt.switch_raise)   # the premise
+    volt, at_switch = 0.0, None
+    for cmd in rig.exciter.log:
+        head, _, arg = cmd.partition(" ")
+        if head == "VOLT":
+            volt = float(arg)
+        elif head == "FREQ" and float(arg) == 5.0:
+            at_switch = volt
+    assert at_switch is not None and 0 < at_switch <= opt.switch_fraction * first.drive_v_peak * (1 + 1e-9)
+    assert assert_slew_rule(rig.exciter.log, prot) >= 3
+    assert all(abs(s.level_error_fraction) <= 0.01 for s in (first, second))
