@@ -92,6 +92,22 @@ abort_band_db = 1.0
 """
 
 
+def run_on_fake(tmp_path, protocol_text: str):
+    """The engine on the fake rig (the predictor's own plant, no transients) with the one-mode
+    subject as its loading: (protocol, rig, sink, SessionEnded)."""
+    path = tmp_path / "protocol.toml"
+    path.write_text(textwrap.dedent(protocol_text))
+    prot = load_protocol(path)
+    plan = make_plan(prot)
+    rig = FakeRig(gain=plant_gain, t=default_t, noise=0.005)
+    sink = ListSink()
+    st = R.SessionStarted("s1", prot.name, "2026-01-01T00:00:00+00:00", "0", 1000.0, "", "", "",
+                          {}, tuple(s.to_dict() for s in plan))
+    eng = SweepEngine(rig, plan, [sink], protocol=prot, predict=default_t, started=st,
+                      options=EngineOptions(), loading=subject_mass)
+    return prot, rig, sink, eng.run()
+
+
 def assert_slew_rule(log, prot) -> int:
     """Every drive change of the fake controller's command ``log`` was sent with a slew within
     max(v, v_before) x f / 8 (the 8-cycle rule at the frequency then); the number of changes."""
@@ -113,17 +129,7 @@ def assert_slew_rule(log, prot) -> int:
 
 
 def test_large_frequency_jump_lands_with_slew_rule_and_no_overshoot(tmp_path):
-    path = tmp_path / "jump.toml"
-    path.write_text(textwrap.dedent(PROTOCOL))
-    prot = load_protocol(path)
-    plan = make_plan(prot)
-    rig = FakeRig(gain=plant_gain, t=default_t, noise=0.005)
-    sink = ListSink()
-    st = R.SessionStarted("s1", prot.name, "2026-01-01T00:00:00+00:00", "0", 1000.0, "", "", "",
-                          {}, tuple(s.to_dict() for s in plan))
-    eng = SweepEngine(rig, plan, [sink], protocol=prot, predict=default_t, started=st,
-                      options=EngineOptions(), loading=subject_mass)
-    end = eng.run()
+    prot, rig, sink, end = run_on_fake(tmp_path, PROTOCOL)
     assert end.status == "completed", end.reason
     steps = sink.of(R.StepResult)
     target, tol = prot.level_m_s2_peak, prot.level_tolerance
@@ -212,17 +218,7 @@ def test_first_step_rests_on_a_probe_at_its_own_frequency(tmp_path):
     the gain is probed there at a small drive before the first step, which then lands on its
     level with no update; the probe stays below half the target and every drive change keeps
     the 8-cycle rule."""
-    path = tmp_path / "first.toml"
-    path.write_text(textwrap.dedent(FIRST_STEP_PROTOCOL))
-    prot = load_protocol(path)
-    plan = make_plan(prot)
-    rig = FakeRig(gain=plant_gain, t=default_t, noise=0.005)
-    sink = ListSink()
-    st = R.SessionStarted("s1", prot.name, "2026-01-01T00:00:00+00:00", "0", 1000.0, "", "", "",
-                          {}, tuple(s.to_dict() for s in plan))
-    eng = SweepEngine(rig, plan, [sink], protocol=prot, predict=default_t, started=st,
-                      options=EngineOptions(), loading=subject_mass)
-    end = eng.run()
+    prot, rig, sink, end = run_on_fake(tmp_path, FIRST_STEP_PROTOCOL)
     assert end.status == "completed", end.reason
     checks = [e for e in sink.of(R.Event) if e.kind == "loop_check"]
     assert [e.data.get("frequency_hz") for e in checks][-1] == 2.0, [e.message for e in checks]
@@ -239,19 +235,9 @@ def test_a_large_raise_after_a_frequency_change_is_made_from_a_lowered_drive(tmp
     """2 Hz -> 5 Hz needs twice the drive (the body's resonance loads the platform): the
     frequency change is made at most at switch_fraction of the old drive (the old steady state
     rings on at the new frequency), then the drive rises to the new level by the slew rule."""
-    path = tmp_path / "raise.toml"
-    path.write_text(textwrap.dedent(PROTOCOL.replace(
-        "values_hz = [5.0, 5.5, 6.0, 6.5, 7.0, 7.5, 8.0, 15.0]", "values_hz = [2.0, 5.0]")))
-    prot = load_protocol(path)
-    plan = make_plan(prot)
-    rig = FakeRig(gain=plant_gain, t=default_t, noise=0.005)
-    sink = ListSink()
-    st = R.SessionStarted("s1", prot.name, "2026-01-01T00:00:00+00:00", "0", 1000.0, "", "", "",
-                          {}, tuple(s.to_dict() for s in plan))
     opt = EngineOptions()
-    eng = SweepEngine(rig, plan, [sink], protocol=prot, predict=default_t, started=st,
-                      options=opt, loading=subject_mass)
-    end = eng.run()
+    prot, rig, sink, end = run_on_fake(tmp_path, PROTOCOL.replace(
+        "values_hz = [5.0, 5.5, 6.0, 6.5, 7.0, 7.5, 8.0, 15.0]", "values_hz = [2.0, 5.0]"))
     assert end.status == "completed", end.reason
     first, second = sink.of(R.StepResult)
     assert second.drive_v_peak > first.drive_v_peak * (1 + opt.switch_raise)   # the premise
