@@ -14,10 +14,13 @@ the substitution. The same evaluation in extended precision from the same coeffi
 with it to 1e-13 for Models 1, 3, 4 and to 3e-11 for Model 2, whose upper-body responses fall
 to 1e-10 of the input at 200 Hz (tests/test_model_fast.py).
 
-Speed: 13 numpy calls eliminate, one division gives every ratio, 3 calls multiply them out:
-about 20 calls of ~0.3 µs on rows of 37 values at the protocol's grid, each on contiguous rows
-of the same shape (a call that broadcasts costs about twice as much there; the ufuncs are called
-by name, an operator costs more). :mod:`model.impedance` chooses this evaluation whenever the
+Speed: one product with the powers of s gives the 26 rows' values, 13 numpy calls eliminate,
+one division gives every ratio, 3 calls multiply them out: about 20 calls of ~0.3 µs on rows
+of 37 values at the protocol's grid, each on contiguous rows of the same shape (a call that
+broadcasts costs about twice as much there; the ufuncs are called by name with their output
+given, an operator costs more). A model's :func:`evaluator` keeps its working arrays and their
+views (about 11.5 µs a call at 37 frequencies against 0.48 ms for the naive loop:
+benchmarks/bench_model.py). :mod:`model.impedance` chooses this evaluation whenever the
 coefficients are exactly symmetric, the whole tree's otherwise.
 Units: as :mod:`model.impedance`.
 """
@@ -96,7 +99,7 @@ def coefficients(coef):
         return None
     shape = (-1,) + (1,) * (c.ndim - 1)
     k = c[_K_ROWS[1:]]                              # k, c, 0 (N/m, N s/m)
-    square = np.empty_like(k)                            # (k + s c)² = k² + 2kc s + c² s²
+    square = np.empty_like(k)                       # (k + s c)² = k² + 2kc s + c² s²
     np.multiply(k[..., 0], k[..., 0], square[..., 0])
     np.multiply(k[..., 0], 2.0 * k[..., 1], square[..., 1])
     np.multiply(k[..., 1], k[..., 1], square[..., 2])
