@@ -11,11 +11,12 @@ fast   the impedance method (model/impedance.py, on the half body: model/halfbod
        springs and dashpots (nothing kept).
 
 Cases: one subject (us-50th-male, Model 3) at the standard protocol's 37 frequencies and at a
-dense grid (2000 frequencies, 0.5-80 Hz); a batch of 200 perturbed subjects (every
-measurement and the mass scaled by ±5 %, uniformly at random; 200 is the prediction band's
-default) at the 37 frequencies and at 400 frequencies. The methods take turns in rounds (15
-for the protocol's grid), so load on a shared machine hits them alike; in each round a
-method's time per call is the best of a few runs of many calls in a row, warm (as timeit
+dense grid (2000 frequencies, 0.5-80 Hz); the same subject with its left leg 1 % heavier and
+stiffer at the 37 frequencies (left and right differ: the whole tree's evaluation); a batch of
+200 perturbed subjects (every measurement and the mass scaled by ±5 %, uniformly at random;
+200 is the prediction band's default) at the 37 frequencies and at 400 frequencies. The
+methods take turns in rounds (15 for the protocol's grid), so load on a shared machine hits
+them alike; in each round a method's time per call is the best of a few runs of many calls in a row, warm (as timeit
 measures); printed per method are the min and the median over the rounds, and the ratio naive
 / fast of each round, its min and median.
 What is shared: each side gets the model built (naive: its M, K, C matrices; fast: the model's
@@ -37,8 +38,9 @@ import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from model import SubjectError, build_model, impedance, load_subject  # noqa: E402
+from model import SubjectError, build_model, halfbody, impedance, load_subject  # noqa: E402
 from model.body import relative_response_direct  # noqa: E402
+from model.elements import FREE_NAMES, assemble  # noqa: E402
 from protocols.spec import load_protocol  # noqa: E402
 
 TARGET = 20.0
@@ -119,6 +121,27 @@ def one_subject(subject, freqs, label, repeat, calls):
     return ratio, rel
 
 
+def sides_differ(subject, freqs, label, repeat, calls):
+    """The same for a model whose left and right differ (the left leg's masses and springs
+    1 % up: no measurement set gives it, a segment table could): the whole tree's evaluation,
+    kept as a model keeps it (``impedance.evaluator``)."""
+    m = build_model(subject, variant=3)
+    mass = np.diag(m.mass_kg).copy()
+    k = np.array([x.stiffness_N_per_m for x in m.springs])
+    c = np.array([x.damping_N_s_per_m for x in m.springs])
+    mass[[FREE_NAMES.index("LUL"), FREE_NAMES.index("LLL")]] *= 1.01
+    k[[i for i, x in enumerate(m.springs) if x.name in ("K10", "K12", "K14")]] *= 1.01
+    M, K, C = np.diag(mass), assemble(k), assemble(c)
+    frf = impedance.evaluator(impedance.coefficients(mass, k, c))
+    assert halfbody.coefficients(impedance.coefficients(mass, k, c)) is None
+    t = rounds([lambda: naive(M, K, C, freqs), lambda: frf(freqs)], repeat, calls)
+    rel = max_rel(frf(freqs), relative_response_direct(M, K, C, freqs))
+    ratio = report(f"{label}: one subject whose left and right differ, {freqs.size} frequencies "
+                   "x 13 masses, per call", ["naive loop", "fast, kept"], t, (1e6, "us"))
+    print(f"  max relative difference to the direct solve {rel:.1e}")
+    return ratio, rel
+
+
 def perturbed(subject, n, rng):
     models, rejected = [], 0
     while len(models) < n:
@@ -166,6 +189,8 @@ def main() -> int:
     ratios = {}
     ratios["1 x 37"] = one_subject(subject, protocol, "standard protocol", 15,
                                    [(2, 5), (10, 5), (100, 5), (20, 5)])
+    ratios["1 x 37, sides differ"] = sides_differ(subject, protocol, "standard protocol", 15,
+                                                  [(2, 5), (100, 5)])
     ratios["1 x 2000"] = one_subject(subject, dense, "dense grid", 5,
                                      [(1, 3), (1, 3), (10, 3), (10, 3)])
     models, rejected = perturbed(subject, 200, np.random.default_rng(0))

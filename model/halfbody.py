@@ -26,12 +26,11 @@ Units: as :mod:`model.impedance`.
 """
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 
 from .elements import BASE_NAMES, FREE_NAMES, SPRING_TABLE
 from .tree import mass_row, spring_row
+from .workspace import Workspace, kept
 
 #: the mirror pairs (right, left) of FREE_NAMES and of SPRING_TABLE
 MIRROR_MASSES = (("RUA", "LUA"), ("RLA", "LLA"), ("RUL", "LUL"), ("RLL", "LLL"))
@@ -123,41 +122,22 @@ def from_values(A) -> np.ndarray:
 def evaluator(half):
     """``freq_hz -> transmissibility (F, 13)`` for one model's :func:`coefficients` (26, 3) and
     a 1-D float array of frequencies (Hz): :func:`block`, with its working arrays and their
-    views made once per number of frequencies and thread and reused (a call at the protocol's
-    37 frequencies is mostly numpy's per-call overhead: making ~30 views and arrays per call
-    was a quarter of it). Each call returns a new array."""
-    # s² = −ω²: the s² column negated against +ω² (exact), one numpy call less per evaluation
-    against_w2 = np.ascontiguousarray(half * np.array([1.0, 1.0, -1.0]))
-    local = threading.local()
-
-    def frf(freq_hz):
-        ws = getattr(local, "ws", None)
-        if ws is None or ws.n != freq_hz.size:
-            ws = local.ws = _Workspace(np.empty((ROWS, freq_hz.size), complex), powers=True)
-        _mul(freq_hz, TWO_PI, ws.w)                 # powers 1, ω, ω², real and imaginary parts
-        _mul(ws.w, ws.w, ws.w2)                     # side by side (1 and the zeros kept)
-        _matmul(against_w2, ws.powers, ws.values)
-        return ws.run()
-    return frf
+    views kept per number of frequencies and thread (:func:`model.workspace.kept`). Each call
+    returns a new array."""
+    return kept(half, _Workspace)
 
 
-class _Workspace:
+class _Workspace(Workspace):
     """The evaluation on the rows' values A (26, ..., F), overwritten: its working arrays and
     the views of rows it uses (rows of A: Z of RLL RUL LT CT UT N RUA H RLA 0-8, a k* 9-17,
-    a b k*² of RUL LT CT UT N RUA H RLA 18-25). With ``powers``, also the (3, 2F) real powers
-    of jω for :func:`evaluator`."""
+    a b k*² of RUL LT CT UT N RUA H RLA 18-25)."""
 
     def __init__(self, A, powers=False):
+        super().__init__(A, powers)
         shape = A.shape[1:]
-        self.n = shape[-1]
         T = np.empty((9,) + shape, A.dtype)
         y = np.empty((2,) + shape, A.dtype)
         self.T = T
-        if powers:
-            self.powers = np.zeros((3, 2 * self.n))
-            self.powers[0, ::2] = 1.0
-            self.w, self.w2 = self.powers[1, 1::2], self.powers[2, ::2]
-            self.values = A.view(float)
         self.views = (A[5:7], A[24:26], A[7:9], y, A[22:24], A[4], y[0], y[1],
                       A[3], A[21], A[2], A[20], A[1], A[19], A[0], A[18],
                       A[9:18], A[:9], T[:5], T[7:9], T[5:7], T[5:9], T[4])
@@ -191,6 +171,4 @@ class _Workspace:
         return out.T if out.ndim == 2 else out.transpose(tuple(range(1, out.ndim)) + (0,))
 
 
-TWO_PI = 2.0 * np.pi
-_mul, _div, _sub = np.multiply, np.divide, np.subtract
-_accumulate, _matmul = np.multiply.accumulate, np.matmul
+_mul, _div, _sub, _accumulate = np.multiply, np.divide, np.subtract, np.multiply.accumulate

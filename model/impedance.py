@@ -20,9 +20,12 @@ Both are vectorised over the frequencies and over a batch of subjects, so the nu
 does not grow with the points. What does not depend on frequency is the coefficients (factors
 of 1, s, s² of every k* and Z: :func:`model.tree.coefficients`, and the half body's from them),
 which one product with the powers of s (:func:`powers_of_s`) turns into the values at every
-frequency; a model keeps them (``BodyModel``: :func:`evaluator`). Large batches are evaluated in
-cache-sized blocks (:data:`BLOCK_POINTS`). At the protocol's 37 frequencies a call is Python's
-and numpy's per-call overhead, not arithmetic (benchmarks/bench_model.py).
+frequency; a model keeps them, and its evaluator keeps its working arrays per grid size and
+thread (``BodyModel``: :func:`evaluator`, :mod:`model.workspace`). Large batches are evaluated
+in cache-sized blocks (:data:`BLOCK_POINTS`). At the protocol's 37 frequencies a call is
+numpy's per-call overhead, not arithmetic: each step is one numpy call on contiguous rows
+(benchmarks/bench_model.py: 11.5-12 µs a call on the half body, 14-15 µs on the whole tree,
+against ~0.5 ms for the naive loop).
 
 Accuracy: tested against the 13 x 13 direct solve (tests/test_model_fast.py) to 1e-9 relative
 for every output of Models 1, 3 and 4, and against an extended-precision reference; only Model
@@ -45,6 +48,7 @@ from . import halfbody
 from .tree import BLOCKS, ROWS, TREE, UNORDER_ROWS  # noqa: F401 - TREE, ROWS: the plan
 from .tree import N_FREE as _N
 from .tree import coefficients, coefficients_of_dashpots, fixed_coefficients  # noqa: F401
+from .workspace import Workspace, kept
 
 TWO_PI = 2.0 * np.pi
 
@@ -88,14 +92,15 @@ def evaluator(coef):
     the whole tree otherwise."""
     half = halfbody.coefficients(coef)
     if half is None:
-        return lambda freq_hz: response_at(coef, powers_of_s(freq_hz))
-    fast = halfbody.evaluator(half)
+        fast, block, coef = kept(coef, _Tree), _block, np.asarray(coef)
+    else:
+        fast, block, coef = halfbody.evaluator(half), halfbody.block, half
 
     def frf(freq_hz):
         f = np.asarray(freq_hz, dtype=float).reshape(-1)
         if f.size <= BLOCK_POINTS:
             return fast(f)
-        return response_at(half, powers_of_s(f), halfbody.block)
+        return response_at(coef, powers_of_s(f), block)
     return frf
 
 
@@ -128,40 +133,67 @@ def response_at(coef, powers, block=None) -> np.ndarray:
 
 
 def _block(coef, powers) -> np.ndarray:
-    """:func:`response_at` in one piece.
-
-    Arrays are node first, (node, ..., F): every step below is one numpy operation on a slice
-    of three nodes (one level of the tree) for all subjects and frequencies at once."""
+    """:func:`response_at` in one piece (the whole tree)."""
     # (30, ..., F) at every s: real coefficients times the powers' real and imaginary parts
     # side by side (one real product, read back as complex: the same numbers, 2x faster)
-    A = (coef @ powers.view(float)).view(complex)
-    # one view per level (blocks of 3 rows), updated in place: each step is one numpy call
-    zr, z1, z2, z3, z4, k1, k2, k3, k4, g = A.reshape((BLOCKS, 3) + A.shape[1:])
-    q4 = k4 / z4                                    # H, RLA, LLA onto N, RUA, LUA
-    z3 -= q4 * k4
-    q3 = k3 / z3                                    # N, RUA, LUA onto UT
-    z_ut = z2[0]
-    z_ut -= (q3 * k3).sum(axis=0)
-    q2 = k2 / z2                                    # UT, RLL, LLL onto CT, RUL, LUL
-    z1 -= q2 * k2
-    r2 = g / z2                                     # b / Z (0 for UT)
-    b1 = q2 * g                                     # the push passed on to RUL, LUL (0 for CT)
-    q1 = k1 / z1                                    # CT, RUL, LUL onto LT
-    z0 = zr[0]
-    z0 -= (q1 * k1).sum(axis=0)
-    r1 = b1 / z1
-    T = np.empty((5,) + z1.shape, complex)          # back, root first: T = q T_parent + b / Z
-    t0, t1, t2, t3, t4 = T
-    t_lt = t0[0]                                    # (outputs given by position: faster)
-    np.divide((q1 * b1).sum(axis=0), z0, t_lt)
-    np.multiply(q1, t_lt, t1)
-    t1 += r1
-    np.multiply(q2, t1, t2)
-    t2 += r2
-    np.multiply(q3, t2[0], t3)
-    np.multiply(q4, t3, t4)
-    out = T.reshape((15,) + T.shape[2:]).take(UNORDER_ROWS, 0)   # FREE_NAMES order, node first
-    return out.T if out.ndim == 2 else out.transpose(tuple(range(1, out.ndim)) + (0,))
+    return _Tree((coef @ powers.view(float)).view(complex)).run()
 
 
-_mul = np.multiply
+class _Tree(Workspace):
+    """The whole tree's evaluation on the rows' values A (30, ..., F) of :func:`coefficients`
+    (overwritten), node first: every step is one numpy call on the three nodes of a level (or
+    the two loaded ones) for all subjects and frequencies; its working arrays and views."""
+
+    def __init__(self, A, powers=False):
+        super().__init__(A, powers)
+        shape = A.shape[1:]
+        q = np.empty((4, 3) + shape, A.dtype)       # q = k / z per level 1..4
+        y = np.empty((3,) + shape, A.dtype)
+        r = np.empty((2, 2) + shape, A.dtype)       # b / z of RUL LUL (level 1), RLL LLL (2)
+        b = np.empty((2, 2) + shape, A.dtype)       # the push on RUL LUL; passed on to LT
+        self.T = T = np.empty((5, 3) + shape, A.dtype)
+        zr, z1, z2, z3, z4, k1, k2, k3, k4, g = A.reshape((BLOCKS, 3) + shape)
+        q1, q2, q3, q4 = q
+        self.views = (zr[0], z1, z2, z3, z4, k1, k2, k3, k4, g[1:], z1[1:], z2[1:], z2[0],
+                      q1, q2, q3, q4, q1[1:], q2[1:], y, y[0], y[1], y[2], r[0], r[1],
+                      b[0], b[1], b[1, 0], b[1, 1], T[0, 0], T[1], T[1, 1:], T[2], T[2, 1:],
+                      T[2, 0], T[3], T[4])
+
+    def run(self) -> np.ndarray:
+        (z0, z1, z2, z3, z4, k1, k2, k3, k4, g, z1_legs, z2_legs, z_ut, q1, q2, q3, q4,
+         q1_legs, q2_legs, y, y0, y1, y2, r1, r2, b1, bb, bb0, bb1, t_lt, t1, t1_legs, t2,
+         t2_legs, t_ut, t3, t4) = self.views
+        _div(k4, z4, q4)                            # H, RLA, LLA onto N, RUA, LUA
+        _mul(q4, k4, y)
+        _sub(z3, y, z3)
+        _div(k3, z3, q3)                            # N, RUA, LUA onto UT
+        _mul(q3, k3, y)
+        _sub(z_ut, y0, z_ut)
+        _sub(z_ut, y1, z_ut)
+        _sub(z_ut, y2, z_ut)
+        _div(k2, z2, q2)                            # UT, RLL, LLL onto CT, RUL, LUL
+        _mul(q2, k2, y)
+        _sub(z1, y, z1)
+        _div(g, z2_legs, r2)                        # the feet's push b = g on RLL, LLL: b / Z
+        _mul(q2_legs, g, b1)                        # and passed on to RUL, LUL
+        _div(k1, z1, q1)                            # CT, RUL, LUL onto LT
+        _mul(q1, k1, y)
+        _sub(z0, y0, z0)
+        _sub(z0, y1, z0)
+        _sub(z0, y2, z0)
+        _div(b1, z1_legs, r1)
+        _mul(q1_legs, b1, bb)                       # the push reaching LT
+        _add(bb0, bb1, t_lt)
+        _div(t_lt, z0, t_lt)                        # T of LT; back: T = q T(parent) + b / Z
+        _mul(q1, t_lt, t1)
+        _add(t1_legs, r1, t1_legs)
+        _mul(q2, t1, t2)
+        _add(t2_legs, r2, t2_legs)
+        _mul(q3, t_ut, t3)
+        _mul(q4, t3, t4)
+        T = self.T
+        out = T.reshape((15,) + T.shape[2:]).take(UNORDER_ROWS, 0)   # FREE_NAMES order, node first
+        return out.T if out.ndim == 2 else out.transpose(tuple(range(1, out.ndim)) + (0,))
+
+
+_mul, _div, _sub, _add = np.multiply, np.divide, np.subtract, np.add

@@ -115,14 +115,19 @@ def test_modes_reproduce_the_response_and_give_the_decay_times(models, key):
     assert m.decay_time_constants_s().max() >= tau.max()
 
 
-def test_large_batches_are_evaluated_in_blocks_with_the_same_result(models, monkeypatch):
+@pytest.mark.parametrize("sides", ["equal", "one model's differ"])
+def test_large_batches_are_evaluated_in_blocks_with_the_same_result(models, monkeypatch, sides):
     """A batch larger than impedance.BLOCK_POINTS is cut into blocks of subjects (and of
     frequencies, for a long grid); the result is the one-piece evaluation's (to rounding: BLAS
-    may form k + jωc another way for another block shape)."""
+    may form k + jωc another way for another block shape); on the half body and, with one
+    model's left and right different, on the whole tree."""
     ms = [models[("us-50th-male", 3)], models[("in-subject-mj", 2)], models[("in-50th-male", 4)]]
     mass = np.stack([np.diag(x.mass_kg) for x in ms])
     k = np.stack([[s.stiffness_N_per_m for s in x.springs] for x in ms])
     c = np.stack([[s.damping_N_s_per_m for s in x.springs] for x in ms])
+    if sides != "equal":
+        mass[1], k[1], c[1] = _asymmetric(ms[1])
+    assert (halfbody.coefficients(impedance.coefficients(mass, k, c)) is None) == (sides != "equal")
     f = np.linspace(0.5, 80.0, 50)
     whole = impedance.transmissibility(mass, k, c, f)
     for points in (60, 20, 7):            # 1 subject per block; a block is part of the grid
@@ -255,24 +260,29 @@ def test_a_batch_with_one_asymmetric_model_is_evaluated_on_the_whole_tree(models
         assert np.allclose(symmetric[i], x.frf_all(f), rtol=1e-13, atol=0)
 
 
-def test_the_kept_evaluation_returns_new_arrays_and_serves_threads_alike(models):
-    """BodyModel's evaluator reuses its working arrays per grid size and thread: every call
+@pytest.mark.parametrize("tree", ["half body", "whole tree"])
+def test_the_kept_evaluation_returns_new_arrays_and_serves_threads_alike(models, tree):
+    """A model's kept evaluator reuses its working arrays per grid size and thread: every call
     returns a new array (an earlier result is not touched by a later call), a change of grid
     size or a second thread gets its own, and each result equals a fresh evaluation."""
-    m = build_model("us-50th-male", variant=3)
+    m = models[("us-50th-male", 3)]
+    coef = m.frf_coefficients if tree == "half body" else impedance.coefficients(*_asymmetric(m))
+    assert (halfbody.coefficients(coef) is None) == (tree == "whole tree")
+    frf = impedance.evaluator(coef)
     f37, f50 = np.linspace(2.0, 80.0, 37), np.linspace(0.5, 60.0, 50)
-    first = m.frf_all(f37)
+    first = frf(f37)
     kept = first.copy()
-    second = m.frf_all(f37 * 1.01)
+    second = frf(f37 * 1.01)
     assert np.array_equal(first, kept) and not np.shares_memory(first, second)
-    expect = {n: models[("us-50th-male", 3)].frf_all(f) for n, f in ((37, f37), (50, f50))}
-    assert np.array_equal(m.frf_all(f50), expect[50]) and np.array_equal(m.frf_all(f37), expect[37])
+    expect = {n: impedance.evaluator(coef)(f) for n, f in ((37, f37), (50, f50))}
+    assert np.array_equal(frf(f50), expect[50]) and np.array_equal(frf(f37), expect[37])
+    assert np.allclose(expect[37], impedance.response(coef, f37), rtol=1e-13, atol=0)
     results, errors = [], []
 
     def work(f, n):
         try:
             for _ in range(300):
-                results.append(np.array_equal(m.frf_all(f), expect[n]))
+                results.append(np.array_equal(frf(f), expect[n]))
         except Exception as exc:         # pragma: no cover - reported below
             errors.append(exc)
 
