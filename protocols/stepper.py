@@ -144,6 +144,7 @@ class StepRunner:
     def _probe_first_step(self, f_check: float, v_check: float) -> None:
         """Where the first step's frequency ``f1`` is not the loop check's (that one is chosen
         where a swap of the feet and head channels shows, ``safety.loop_check_frequency``),
+        and the prediction there rests on almost nothing (``u`` beyond ``approach_uncertainty``),
         the gain is measured there too, at a small drive, so the first step rests on a
         measurement at its own frequency rather than on an extrapolation a decade away (near
         the loaded platform's own mode the drive it needs changes 2.5x between 2 and 2.5 Hz on
@@ -157,8 +158,8 @@ class StepRunner:
             return
         g, u = self.gains.predict(f1)
         source = self.gains.last_source
-        if g is not None and u <= self.opt.glide_uncertainty * step.tolerance:
-            return                  # the prediction there is trusted already (the platform's
+        if g is not None and u <= self.opt.approach_uncertainty:
+            return                  # an honest prediction there already (the platform's
                                     # calibration and the loop check): the step glides to it
         low = None if g is None else g * (1.0 - min(u, 0.5))      # V per m/s², its low end
         v = v_check if low is None else min(v_check, 0.5 * target * low)
