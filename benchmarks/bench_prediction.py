@@ -10,22 +10,26 @@ v - 0.75 h3 v³/Vs², solved for the 0.3 g target). The rig's truth is used here
 the plant's answers; the predictor never sees it.
 
 The points are fed to ``PlatformGain`` as the step runner feeds them (protocols/stepper.py):
-the loop check's point first (0.5 V peak, at the first step's frequency or, with
-``--loop-check rule``, at ``safety.loop_check_frequency``), then per step: wait for the fit,
-predict, remember the converged point (with the prediction when it came from the physical
-form), start the fit toward the next step. Per step it prints the prediction error
-(predicted / true - 1), u, and what the step runner would do with them (glide when
-u <= 3 x tolerance to need x min(1, (1 + tol) / (1 + u)), else approach from below at
-need x (1 - u)): ``land`` = the drive it sets gives a level within 0.8 % (0.4 x the ±2 %
-tolerance) with no update; ``OVER`` = above target x (1 + tolerance) (a safety defect: the
-prediction was over-confident). Cases: each subject with the platform's calibration right
-and off by 20 % (M +20 %, k -20 %, c +20 %, force per volt -20 %, still claiming 5 %), and
-without a calibration.
+the loop check's point first (0.5 V peak, at ``safety.loop_check_frequency``, 20 Hz here, then
+the first step's probe at a quarter of the level where its prediction is not trusted; with
+``--loop-check first`` at the first step's frequency, that step then left out), then per
+step: wait for the fit, predict, remember the converged point (with the prediction when it
+came from the physical form), start the fit toward the next step. Per step (``-v``) it prints
+the prediction error (predicted / true - 1), u, and what the step runner does with them
+(``EngineOptions``: it glides where u <= glide_uncertainty x tolerance or u <=
+approach_uncertainty to need x min(1, (1 + tol) / (1 + u)), else approaches from below at
+need x (1 - u)): ``land`` = the drive it sets gives a level within land_fraction x the
+tolerance (0.8 %) with no update; ``OVER`` = above target x (1 + tolerance) (a safety defect:
+the prediction was over-confident). Cases: each subject with the platform's calibration
+right (claiming 5 %) and off by 20 % (M +20 %, k -20 %, c +20 %, force per volt -20 %, still
+claiming 5 %), and without a calibration; ``--noise``: each measured level off by a relative
+normal error of that sd (the simulated rig's own is ~0.02 %).
 
 Run: python benchmarks/bench_prediction.py [--verbose] [--loop-check rule|first] [--noise 0.001]
-One summary line per case: within 0.8 % / 1 % (share of the 36-37 predicted steps), the
-share that lands under the step runner's policy, |error| > u (honesty), overshoots, mean u,
-and the fit times (median / max, ms).
+One summary line per case: the share of steps predicted within 0.8 % / 1 %, the share that
+lands under the step runner's policy, the steps that missed by more than u (honesty) and
+those whose first drive passed target x (1 + tolerance), the mean u, the median miss, and
+the fit times (first fit from the loop check's point / median / max, ms; with the load).
 """
 from __future__ import annotations
 
