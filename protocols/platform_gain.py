@@ -79,7 +79,7 @@ PRIOR_FLOOR = 0.1         # a calibration's relative sd is taken as at least thi
 LOCAL_MU = 0.05           # the model's shape mismatch near a frequency, at unit scale φ:
 LOCAL_LN_LAMBDA = 0.03    # μ and ln λ not learnt by the fit (the subject is not the model)
 COVERAGE = 2.0            # u is this many standard deviations of the prediction
-REALISED = 2.0            # ... and at least this x the misses of the last two steps nearby
+REALISED = 2.0            # ... and at least this x the last miss nearby, grown as it grew
 PHI_GAIN = 3.0            # φ: this x the rms of the last PHI_LAST misses over the rms of the
 PHI_LAST = 3              # local sd predicted for them, within PHI_MIN..PHI_MAX (1 before
 PHI_MIN, PHI_MAX = 0.02, 10.0   # any miss is known)
@@ -143,7 +143,8 @@ class PlatformGain:
             self._mass = mass
             self._lg = np.log(self._grid)
         self.probes: dict[float, float] = {}   # probed frequency (Hz) -> its uncertainty
-        self._spread: dict[float, float] = {}     # Hz -> the local-mismatch sd predicted there
+        self._spread: dict[float, tuple[float, float]] = {}   # Hz -> (local-mismatch sd,
+        #                                    variance from the fit and the point) predicted there
         self._z: list[tuple[float, float, float]] = []   # (Hz, miss beyond the fit, that sd)
         self.last_source = "none"               # what the last prediction rested on
         self._prior_q, self._prior_sd = self._prior()
