@@ -35,9 +35,14 @@ def wire(rig):
     ex.close()
 
 
-def drive_on(ex: Exciter, freq_hz: float = 10.0, volts: float = 1.0, wdog_s: float = 0) -> None:
+def drive_on(ex: Exciter, freq_hz: float = 10.0, volts: float = 1.0, wdog_s: float = 0,
+             wait: bool = True) -> None:
+    """Output on at ``freq_hz``, ramping to ``volts`` V peak at 20 V/s; with ``wait``, until the
+    controller reports the ramp at ``volts``."""
     for line in (f"SYST:WDOG {wdog_s}", f"FREQ {freq_hz}", "VOLT:SLEW 20", f"VOLT {volts}", "OUTP ON"):
         ex.ok(line)
+    if not wait:
+        return
     deadline = time.monotonic() + 10
     while float(ex.ask("VOLT:ACT?")) != volts:
         assert time.monotonic() < deadline
@@ -133,7 +138,9 @@ def test_overtravel_from_physics_trips_and_latches(rig, wire):
     f, volts = 2.5, 1.5
     disp = volts * abs(rig.truth()["response_per_volt"](f)[2, 0])
     assert disp > rig.params.max_displacement_m_peak          # this drive would exceed travel
-    drive_on(ex, f, volts)
+    # not waiting for VOLT:ACT? to read 1.5 V: at speed 20 on a busy host the trip can come
+    # between two polls, after which it reads 0 for good (a flake seen at load 3.7)
+    drive_on(ex, f, volts, wait=False)
     deadline = time.monotonic() + 10
     while not int(ex.ask("STAT?")) & S.OVERTRAVEL:
         assert time.monotonic() < deadline, "no over-travel trip"
