@@ -1,27 +1,31 @@
 """Step execution of the sweep engine: the loop check before motion and one planned step.
 
 The **loop check** (:meth:`StepRunner.loop_check`) drives one plan frequency (see
-``safety.loop_check_frequency``) at two small drives after measuring the noise with the drive
-off, and refuses the rig unless ``safety.evaluate_loop_check`` passes.
+``safety.loop_check_frequency``: where a swap of the channels shows) at two small drives after
+measuring the noise with the drive off, and refuses the rig unless
+``safety.evaluate_loop_check`` passes. Where the first step's frequency is another and its
+prediction rests on almost nothing, the gain is probed there too (:meth:`_probe_first_step`).
 
 A **step** (:meth:`StepRunner.run_step`) *lands on its level*: the drive the new frequency
-needs is predicted (``platform_gain.PlatformGain``: the converged steps and the predicting
-model's apparent mass, with the uncertainty the predictions have shown). Where that uncertainty
-is within the level tolerance the drive glides straight to the prediction
-(``drive.Drive.move_to``: phase-continuous frequency change, the drive lowered before it or
-raised after it, never above the predicted level; a large change ramps over at least
-``ramp_cycles`` cycles), and the level check runs *inside* the settle time the step needs
-anyway: a fit after a short wait catches a gross miss (beyond ``gross_fraction`` x the
-tolerance) at once; the fit over the end of the settle decides: within ``land_fraction`` x the
-tolerance, the measurement starts at once (no update). Only a miss costs updates
-(``level.LevelLoop.converge``) and a new settle. Where the prediction is not trusted (the first
-steps, far jumps, after large misses) the drive approaches from below (prediction x (1 - u))
-and converges before the settle. Before any change the predicted feet and head levels are
+needs is predicted (``platform_gain.PlatformGain``: the rig's empty-platform calibration, the
+converged steps and the predicting model's apparent mass, with an uncertainty ``u``). Where
+``u`` is within the tolerance the drive glides straight to the prediction, and up to
+``approach_uncertainty`` to the highest drive a miss within ``u`` cannot carry past the
+tolerance (``drive.Drive.move_to``: phase-continuous frequency change, the drive lowered before
+it or raised after it; a large change ramps over at least ``ramp_cycles`` cycles). The level
+check runs *inside* the settle time the step needs anyway: a fit after a short wait catches a
+gross miss (beyond ``gross_fraction`` x the tolerance) at once; the fit over the end of the
+settle decides: within ``land_fraction`` x the tolerance, the measurement starts at once (no
+update). Only a miss costs updates (``level.LevelLoop.update``) and a new settle. A prediction
+that rests on almost nothing (``platform_gain.UNKNOWN``) approaches from below (prediction x
+(1 - u)) and fits before the settle. Before any change the predicted feet and head levels are
 checked against the limits; a step whose level needs more than the drive ceiling is refused
 before it moves (``SafetyFault`` ``drive_max``).
-Then the measurement (longer, up to ``measure_max_s``, while a target uncertainty is not met),
-the estimate over whole cycles (``estimate.estimate_step``), a StepResult (with the motion the
-step spent on level control and ramps, ``level_control_s``) and an ExposureSummary.
+Then the measurement (longer, up to ``measure_max_s``, while a target uncertainty is not met);
+where the next step follows at once, its move starts as soon as the window has ended on the
+rig's clock, the window's last samples read during it (:meth:`_measure_and_record`); the
+estimate over whole cycles (``estimate.estimate_step``), a StepResult (with the motion the step
+spent on level control and ramps, ``level_control_s``) and an ExposureSummary.
 Units: Hz, m/s² peak, V peak, s of rig time.
 """
 from __future__ import annotations
