@@ -52,7 +52,11 @@ octave from any point. Offline replay (``benchmarks/bench_prediction.py``) again
 simulated rig's plant: no replayed subject with a calibration (right or 20 % off) gets a first
 drive above target x (1 + tolerance) at any step, with the measured levels exact or ± 0.1 %
 (at ± 0.2 % one step does: in-subject-mj at 5.5 Hz, the onset of a resonance the model
-misses, +2.6 %).
+misses, +2.6 %). What the form reaches there: the predicted subject 37/37 steps within
+0.8 %, 33/37 trusted enough to land; a subject unlike the model (in-50th-male on the
+us-50th-male model) 22/37 within 0.8 % (misses of 2-6 % through its resonance at 6-10 Hz,
+-10 % at the lightly damped arm mode near 28 Hz, which no point below it announces), 11/37
+land: landing more of such a subject needs the level corrected inside the settle.
 Units: Hz, V peak, m/s² peak, kg, N/m, N s/m.
 """
 from __future__ import annotations
