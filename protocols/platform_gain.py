@@ -364,7 +364,7 @@ class PlatformGain:
             starts = [start(x) for x in _STARTS]
         best = None
         for s0 in starts:
-            sol = least_squares(residual, s0, bounds=(_LOW, _HIGH), x_scale=_SCALE)
+            sol = least_squares(residual, s0, bounds=(_LOW, _HIGH), x_scale=_SCALE, xtol=1e-6, ftol=1e-6)
             if best is None or sol.cost < best.cost:
                 best = sol
         q = self._last_q = best.x
