@@ -65,6 +65,7 @@ class MeasureWindow:
         self._feet: list[np.ndarray] = []
         self._head: list[np.ndarray] = []
         self.n = 0                        # samples kept so far (from ``first`` on, contiguous)
+        self.on_complete: Callable[[], None] | None = None   # called once, as it completes
 
     def add(self, first_sample: int, feet: np.ndarray, head: np.ndarray) -> None:
         lo = max(0, self.first + self.n - first_sample)
@@ -73,6 +74,9 @@ class MeasureWindow:
             self._feet.append(np.asarray(feet[lo:hi], float))
             self._head.append(np.asarray(head[lo:hi], float))
             self.n += hi - lo
+        if self.complete and self.on_complete is not None:
+            done, self.on_complete = self.on_complete, None
+            done()
 
     @property
     def complete(self) -> bool:

@@ -101,7 +101,8 @@ class SweepEngine:
                                 self.first, predict, estimate, options, self.max_drive,
                                 loading, platform_prior(rig.config.platform),
                                 may_premove=lambda: not (self.pause.is_set()
-                                                         or self.stop_request.is_set()))
+                                                         or self.stop_request.is_set()),
+                                on_move=self._start_window)
         self.rests = Rests(self.drive, self.emitter, operator or Operator(), self.pause, options)
         self.emergency = EmergencyStop(self.drive, self.emitter, options,
                                        quiet_m_s2=0.05 * self.plan[self.first].level_m_s2_peak)
@@ -150,8 +151,11 @@ class SweepEngine:
         try:
             self._prepare()
             self.steps.loop_check()
-            for k, step in enumerate(self.plan[self.first:], start=1):
-                self.bound.start_window(k, f"step {step.index + 1} ({step.frequency_hz:g} Hz)")
+            for step in self.plan[self.first:]:
+                if step.index in self.skipped:             # while the step before it ended
+                    continue
+                if self.steps.moving_to != step.index:    # else its window began with its move
+                    self._start_window(step)
                 try:
                     if step.rest_before_s > 0 and step.index != self.first:
                         self.rests.rest(step.rest_before_s)
@@ -160,7 +164,10 @@ class SweepEngine:
                 except UnreachableStep as exc:
                     if self.protocol.on_unreachable_step != "skip":
                         raise
-                    self._skip(step, exc)
+                    # raised while moving on to the next step (its own motion bound): that one
+                    # is skipped, this one was recorded (StepRunner._measure_and_record)
+                    index = getattr(exc, "step_index", step.index)
+                    self._skip(self.plan[index], exc)
             self.bound.start_window(len(self.plan) - self.first + 1, "the final ramp-out")
             self.drive.ramp_out()
             self.status, self.reason = "completed", f"{len(self.results)} steps completed"
@@ -187,6 +194,12 @@ class SweepEngine:
         if bug is not None:
             raise bug
         return ended
+
+    def _start_window(self, step: Step) -> None:
+        """The motion-bound window of ``step`` begins (at its move, where that is made as the
+        step before ends: ``StepRunner.moving_to``)."""
+        self.bound.start_window(step.index - self.first + 1,
+                                f"step {step.index + 1} ({step.frequency_hz:g} Hz)")
 
     def _skip(self, step: Step, exc: UnreachableStep) -> None:
         """The protocol says skip: record the step as skipped (an Event ``skip`` with the

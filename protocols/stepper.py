@@ -98,7 +98,8 @@ class StepRunner:
                  estimate: Estimator, options: EngineOptions, max_drive_v_peak: float,
                  loading: Callable[[float], complex] | None = None,
                  platform: PlatformPrior | None = None,
-                 may_premove: Callable[[], bool] = lambda: True):
+                 may_premove: Callable[[], bool] = lambda: True,
+                 on_move: Callable[[Step], None] = lambda step: None):
         self.drive, self.level, self.emitter, self.exposure = drive, level, emitter, exposure
         self.plan, self.first, self.predict = tuple(plan), int(first), predict
         self.estimate_fn, self.opt = estimate, options
@@ -109,6 +110,8 @@ class StepRunner:
         self._fit_spread = 1.0            # the last approach fit's two windows: relative spread
         self.may_premove = may_premove    # False: a pause or stop is asked (do not move on)
         self._premoved: Move | None = None   # the next step's move, made as this one ended
+        self.on_move = on_move            # called as that move begins (its motion-bound window)
+        self.moving_to = -1               # plan index of the step moved to so (else -1)
 
     # ------------------------------------------------------------------ loop check
     def loop_check(self) -> None:
@@ -190,6 +193,7 @@ class StepRunner:
         f, target, tol = step.frequency_hz, step.level_m_s2_peak, step.tolerance
         land = LevelController(target, opt.land_fraction * tol, self.max_drive_v_peak)
         mv, self._premoved = self._premoved, None
+        self.moving_to = -1
         if mv is not None and not (mv.index == step.index and d.output_is_on and d.freq == f
                                    and d.drive == mv.v):
             mv = None                  # moved there while the last step ended, and still there
@@ -267,10 +271,22 @@ class StepRunner:
         nxt = self._premove_target(step, est)
         try:
             if nxt is not None:
+                # the next step's motion-bound window begins once this one's samples are all
+                # read (the motion up to then is this step's, as it was before the move)
+                self.moving_to = nxt[0].index
+                if w.complete:
+                    self.on_move(nxt[0])
+                else:
+                    w.on_complete = lambda: self.on_move(nxt[0])
                 self._move(*nxt)
                 self._premoved = nxt[1]
             while not w.complete:                     # no move: the window's last samples
                 d.tick()
+        except UnreachableStep as exc:
+            self._record_quietly(step, w, drive_v, updates, control_s, motion_end)
+            if nxt is not None and w.complete:        # the next step's own bound: that one
+                exc.step_index = nxt[0].index         # is unreachable, not this one
+            raise
         except BaseException:
             self._record_quietly(step, w, drive_v, updates, control_s, motion_end)
             raise
@@ -389,6 +405,7 @@ class StepRunner:
         control counts from here."""
         self._motion_mark = self.exposure.motion_s
         self._premoved = None
+        self.moving_to = -1
 
     def _head_margin(self, f: float, measured: tuple[float, float] | None = None) -> float:
         """How much more the head moved than predicted at the nearest measured step (measured /
