@@ -304,7 +304,7 @@ class Drive:
         self.emitter.event("drive", f"output on at {frequency_hz:g} Hz", frequency_hz=frequency_hz)
         self.set_drive(v)
 
-    def move_to(self, frequency_hz: float, v: float) -> None:
+    def move_to(self, frequency_hz: float, v: float, need: float | None = None) -> None:
         """Go to a new frequency and drive without ever exceeding the predicted level: lower the
         drive before a frequency change to ``glide_dip`` below the new drive (the change is
         sent once the controller reports the ramp down ended), raise it after (sent right
@@ -313,8 +313,10 @@ class Drive:
         modes ring (on the simulated rig up to 6.5 % above the level at once, near the body's
         modes and the loaded platform's), so the level is reached from below. One catch-up at
         the end: the samples read before it are the previous settings', so none is taken for
-        the new step's. Before a raise by more than ``switch_raise`` the change is made at most
-        at ``switch_fraction`` x the old drive (the old state's ringing, see the code)."""
+        the new step's. Where the new frequency needs more than ``switch_raise`` more drive
+        (``need``, V peak: the prediction of what the level needs there, default ``v``) the
+        change is made at most at ``switch_fraction`` x the old drive (the old state's ringing,
+        see the code)."""
         self.set_phase(Phase.RAMP)
         if not self.output_is_on:
             self.output_on(frequency_hz, v)
@@ -326,7 +328,9 @@ class Drive:
         # passed the target by 15 % at 2.5 -> 3 Hz (in-50th-male on the us-50th-male model); so
         # the change is made at most at switch_fraction of the old drive
         low = v * (1.0 - dip)
-        if dip > 0 and v > self.drive * (1.0 + self.opt.switch_raise):
+        # (by what the new frequency needs, not by v: a move below the prediction, capped by
+        # its uncertainty or from below, rings the same way: +8.5 % at 2.5 -> 3 Hz)
+        if dip > 0 and max(v, need or 0.0) > self.drive * (1.0 + self.opt.switch_raise):
             low = min(low, self.drive * self.opt.switch_fraction)
         if low < self.drive:
             self.set_drive(low, catch_up=False)

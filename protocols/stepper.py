@@ -369,7 +369,7 @@ class StepRunner:
         d = self.drive
         d.target = step.level_m_s2_peak
         before = d.drive if d.output_is_on else 0.0
-        d.move_to(step.frequency_hz, mv.v)
+        d.move_to(step.frequency_hz, mv.v, mv.need)
         mv.change = abs(d.drive - before) / max(d.drive, before, 1e-12)
 
     def _approach_fit(self, f: float) -> float:
@@ -459,7 +459,10 @@ class StepRunner:
             # after a large drive change (``change``, relative) the early fit still sees its
             # transient: near a lightly damped mode up to ~15 % of the change (the simulated
             # rig at 2.5 Hz: +4 % after a 60 % change that had landed); only beyond that a miss
-            gross = max(opt.gross_fraction * step.tolerance, 0.15 * change)
+            # (never so far that a level beyond it would pass the protocol's abort band
+            # later in the settle: at most half the band, and a miss is updated at once)
+            band = 1.0 - 10.0 ** (-self.level.limits.abort_band_db / 20.0)
+            gross = max(opt.gross_fraction * step.tolerance, min(0.15 * change, 0.5 * band))
             if math.isfinite(a) and abs(land.error(a)) > gross:
                 return a, True, len(feet) / d.fs
         if left > 0.5 / d.fs:
