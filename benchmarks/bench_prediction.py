@@ -12,7 +12,7 @@ the plant's answers; the predictor never sees it.
 The points are fed to ``PlatformGain`` as the step runner feeds them (protocols/stepper.py):
 the loop check's point first (0.5 V peak, at ``safety.loop_check_frequency``, 20 Hz here, then
 the first step's probe at a quarter of the level where its prediction rests on almost nothing
-(u beyond approach_uncertainty, as StepRunner._probe_first_step); with
+(u beyond approach_uncertainty, as LoopCheck._probe_first_step); with
 ``--loop-check first`` at the first step's frequency, that step then left out), then per
 step: wait for the fit, predict, remember the converged point (with the prediction when it
 came from the physical form), start the fit toward the next step. Per step (``-v``) it prints

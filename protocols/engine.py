@@ -35,6 +35,7 @@ from protocols.estimate import estimate_step
 from protocols.exposure import ExposureMeter
 from protocols.interfaces import EnginePlatform, EngineRig, Phase
 from protocols.level import LevelLoop
+from protocols.loop_check import loop_check_allowance_s
 from protocols.options import EngineOptions
 from protocols.plan import Step
 from protocols.platform_gain import PlatformPrior
@@ -42,7 +43,7 @@ from protocols.rests import Operator, PauseRequest, Rests
 from protocols.safety import (DailyDose, OperatorAbort, SafetyFault, UnreachableStep,
                               check_ceilings, motion_conditions)
 from protocols.spec import CEILINGS, Protocol
-from protocols.stepper import Estimator, StepRunner, loop_check_allowance_s
+from protocols.stepper import Estimator, StepRunner
 
 __all__ = ["EngineOptions", "Operator", "SweepEngine", "utc_now"]
 

@@ -11,14 +11,17 @@ A :class:`GainMemory` remembers the drive per unit feet acceleration (V per m/s�
 converged step, and predicts the drive for the next frequency (log-log extrapolation from the two
 nearest converged steps, bounded), so the loop starts close to the answer.
 
-:class:`LevelLoop` is the engine's level control: fit, check the predicted head and feet before
-raising the drive, update, until within the tolerance (on the rig, through ``protocols.drive``).
+:class:`LevelLoop` is the engine's level control on the rig (through ``protocols.drive``): a
+settled level fit, the check of the predicted head and feet before the drive is raised, one
+update; when to fit and update is the step runner's (``protocols.stepper``).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
 from typing import Any
+
+import numpy as np
 
 from protocols.drive import Drive
 from protocols.estimate import fit_amplitude
@@ -131,16 +134,34 @@ class LevelLoop:
         self.last_feet_m_s2_peak = 0.0    # the last level fit (feet), m/s² peak
         self.last_head_m_s2_peak = 0.0    # ... and the head over the same window
 
-    def fit(self) -> float:
-        """Feet amplitude (m/s² peak) after a short settle, over the last whole cycles of a
-        window of at least ``level_fit_cycles`` cycles (so never less than one cycle)."""
-        d, f = self.drive, self.drive.freq
-        d.run_for(max(self.opt.level_settle_cycles / f, self.opt.level_settle_s), Phase.LEVEL)
-        n = max(self.opt.level_fit_cycles / f, self.opt.level_fit_s)
-        feet, head, _first = d.collect(n, Phase.LEVEL)
-        self.last_feet_m_s2_peak = fit_amplitude(feet, d.fs, f)
-        self.last_head_m_s2_peak = fit_amplitude(head, d.fs, f)
-        return self.last_feet_m_s2_peak
+    def fit_settled(self, f: float) -> tuple[float, float]:
+        """The feet level (m/s² peak) at the present drive, for an update to the target, and
+        the relative spread of its last two windows: after the level loop's short settle
+        (``level_settle_cycles``, ``level_settle_s``), level fits over consecutive windows of
+        ``level_fit_cycles`` / ``level_fit_s`` until two agree within ``fit_agree`` (the
+        transient of the move has decayed: near a lightly damped mode, e.g. the loaded
+        platform's near 2.5 Hz on the simulated rig, one short fit missed by 3 % and cost two
+        more updates), at most ``fit_max_windows``; the level is that of the last two windows
+        together (the head's too, kept for :meth:`check_predicted`). The spread is 1 when only
+        one window was fitted."""
+        d, opt = self.drive, self.opt
+        d.run_for(max(opt.level_settle_cycles / f, opt.level_settle_s), Phase.LEVEL)
+        n_s = max(opt.level_fit_cycles / f, opt.level_fit_s)
+        last = None
+        spread = 1.0
+        for _ in range(max(1, opt.fit_max_windows)):
+            feet, head, _ = d.collect(n_s, Phase.LEVEL)
+            amp = fit_amplitude(feet, d.fs, f)
+            self.last_feet_m_s2_peak, self.last_head_m_s2_peak = amp, fit_amplitude(head, d.fs, f)
+            if last is not None:
+                spread = abs(amp / last[2] - 1.0) if last[2] > 0 else 1.0
+                both_f, both_h = np.concatenate((last[0], feet)), np.concatenate((last[1], head))
+                self.last_feet_m_s2_peak = fit_amplitude(both_f, d.fs, f)
+                self.last_head_m_s2_peak = fit_amplitude(both_h, d.fs, f)
+                if last[2] > 0 and spread <= opt.fit_agree:
+                    break
+            last = (feet, head, amp)
+        return self.last_feet_m_s2_peak, spread
 
     def check_predicted(self, v: float) -> None:
         """Before raising the drive to ``v``: the feet and head it will give (the last fit
@@ -174,24 +195,6 @@ class LevelLoop:
             raise SafetyFault(f"platform (feet) acceleration {verb} {feet:.3g} m/s² peak at "
                               f"{f:g} Hz (limit {self.limits.platform_m_s2_peak:g}): {refusal}",
                               "feet_limit")
-
-    def converge(self, ctl: LevelController, max_updates: int,
-                 first_max_ratio: float | None = None) -> tuple[int, float]:
-        """Fit and update until within ``ctl``'s tolerance: (updates made, last feet m/s² peak).
-        More than ``max_updates`` is a fault (``level_loop``), so is a drive above the ceiling
-        (``drive_max``)."""
-        d = self.drive
-        updates = 0
-        a = self.fit()
-        while not ctl.within(a):
-            if updates >= max_updates:
-                raise UnreachableStep(f"level did not converge at {d.freq:g} Hz after "
-                                      f"{updates} updates (feet {a:.3g} m/s² peak, target "
-                                      f"{ctl.target_m_s2_peak:.3g})", "level_loop")
-            self.update(ctl, a, first_max_ratio if updates == 0 else None)
-            updates += 1
-            a = self.fit()
-        return updates, a
 
     def update(self, ctl: LevelController, a: float, max_ratio: float | None = None) -> None:
         """One update of the drive from the feet level ``a`` (m/s² peak) measured at it:

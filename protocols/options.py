@@ -15,9 +15,6 @@ class EngineOptions:
     level_fit_cycles: float = 4.0      # level fit window: whole cycles ...
     level_fit_s: float = 0.2           # ... and at least this long
     max_level_updates: int = 6         # more updates than this: the loop failed (fault)
-    resettle_max: int = 2              # re-convergences allowed when the level drifts while settling
-    converge_fraction: float = 0.6     # the loop converges to this fraction of the tolerance ...
-    resettle_fraction: float = 0.85    # ... and re-converges after settling beyond this fraction
     land_fraction: float = 0.4         # a step has landed when its level at the end of the
                                        # settle is within this fraction of the tolerance
     glide_uncertainty: float = 3.0     # a step glides straight to its level while the

@@ -1,10 +1,7 @@
-"""Step execution of the sweep engine: the loop check before motion and one planned step.
+"""Step execution of the sweep engine: one planned step (and, before the first, the loop check).
 
-The **loop check** (:meth:`StepRunner.loop_check`) drives one plan frequency (see
-``safety.loop_check_frequency``: where a swap of the channels shows) at two small drives after
-measuring the noise with the drive off, and refuses the rig unless
-``safety.evaluate_loop_check`` passes. Where the first step's frequency is another and its
-prediction rests on almost nothing, the gain is probed there too (:meth:`_probe_first_step`).
+The **loop check** (:meth:`StepRunner.loop_check`) is :class:`protocols.loop_check.LoopCheck`:
+two small drives at one plan frequency, and where needed a probe at the first step's.
 
 A **step** (:meth:`StepRunner.run_step`) *lands on its level*: the drive the new frequency
 needs is predicted (``platform_gain.PlatformGain``: the rig's empty-platform calibration, the
@@ -39,39 +36,18 @@ import numpy as np
 from protocols import records as R
 from protocols.drive import Drive, MeasureWindow
 from protocols.emitter import Emitter
-from protocols.estimate import StepEstimate, fit_amplitude, fit_last_cycles, whole_cycles
+from protocols.estimate import StepEstimate, fit_amplitude, whole_cycles
 from protocols.exposure import ExposureMeter
 from protocols.interfaces import Phase
 from protocols.level import LevelController, LevelLoop
+from protocols.loop_check import LoopCheck
 from protocols.options import EngineOptions
 from protocols.plan import Step
 from protocols.platform_gain import PlatformGain, PlatformPrior
-from protocols.safety import (LoopCheckResult, SafetyFault, UnreachableStep, evaluate_loop_check,
-                              loop_check_frequency)
+from protocols.safety import SafetyFault, UnreachableStep
 
 #: ``estimate(feet, head, fs, f, first_sample=...) -> StepEstimate`` (``estimate.estimate_step``)
 Estimator = Callable[..., StepEstimate]
-
-
-def loop_check_allowance_s(plan: Sequence[Step], first: int, predict: Callable[[float], complex],
-                           options: EngineOptions) -> float:
-    """The loop check's motion (s of rig time) as :meth:`StepRunner.loop_check` runs it: two
-    ramps (0 -> p and p -> 2p over at least ``ramp_cycles`` cycles: 1.5 x 8 cycles), each
-    followed by a settle and a fit, and one ramp timeout; where the first step's frequency is
-    another, the probe there (:meth:`StepRunner._probe_first_step`: a glide of at most
-    ``ramp_cycles`` cycles, the level loop's settle, up to ``fit_max_windows`` fits, a ramp
-    timeout)."""
-    f = loop_check_frequency([s.frequency_hz for s in plan[first:]], predict)
-    fit_s = max(options.probe_fit_s, 5.0 / f)
-    settle_s = max(options.level_settle_cycles / f, options.level_settle_s)
-    total = 1.5 * options.ramp_cycles / f + 2 * (settle_s + fit_s) + options.ramp_timeout_s
-    f1 = plan[first].frequency_hz
-    if f1 != f:
-        total += (options.ramp_cycles / f1 + max(options.level_settle_cycles / f1, options.level_settle_s)
-                  + max(1, options.fit_max_windows) * max(options.level_fit_cycles / f1,
-                                                          options.level_fit_s)
-                  + options.ramp_timeout_s)
-    return total
 
 
 @dataclass
@@ -107,7 +83,6 @@ class StepRunner:
         self.gains = PlatformGain(loading, platform=platform)
         self.results: list[R.StepResult] = []
         self._motion_mark = 0.0           # motion time (s) at the end of the last step's window
-        self._fit_spread = 1.0            # the last approach fit's two windows: relative spread
         self.may_premove = may_premove    # False: a pause or stop is asked (do not move on)
         self._premoved: Move | None = None   # the next step's move, made as this one ended
         self.on_move = on_move            # called as that move begins (its motion-bound window)
@@ -115,77 +90,11 @@ class StepRunner:
 
     # ------------------------------------------------------------------ loop check
     def loop_check(self) -> None:
-        """Small drive at one frequency: noise, then two drives; see safety.evaluate_loop_check."""
-        d = self.drive
-        f = loop_check_frequency([s.frequency_hz for s in self.plan[self.first:]], self.predict)
-        fit_s = max(self.opt.probe_fit_s, 5.0 / f)
-        d.freq = f
-        feet, _h, _ = d.collect(fit_s, Phase.IDLE)
-        noise = fit_amplitude(feet, d.fs, f)
-        self.level.noise_m_s2_peak = noise
-        p1 = min(self.opt.probe_drive_v_peak, 0.1 * self.max_drive_v_peak)
-        amps = []
-        for v in (p1, 2 * p1):
-            if d.output_is_on:
-                d.set_drive(v, Phase.RAMP)
-            else:
-                d.output_on(f, v)
-            d.run_for(max(self.opt.level_settle_cycles / f, self.opt.level_settle_s), Phase.RAMP)
-            fe, he, first = d.collect(fit_s, Phase.RAMP)
-            pf, ph = fit_last_cycles(fe, d.fs, f, first), fit_last_cycles(he, d.fs, f, first)
-            amps.append((pf, ph))
-            self._check_probe_level(abs(pf))
-        (f1, h1), (f2, h2) = amps
-        res = LoopCheckResult(f, (p1, 2 * p1), (abs(f1), abs(f2)), (abs(h1), abs(h2)),
-                              2 * p1 / max(abs(f2), 1e-12), (abs(f2) / max(abs(f1), 1e-12)) / 2.0,
-                              h2 / f2 if abs(f2) > 0 else complex(math.nan),
-                              complex(self.predict(f)), noise)
-        evaluate_loop_check(res)
-        self.gains.remember(f, 2 * p1, abs(f2))
-        self.emitter.event("loop_check", f"loop check passed at {f:g} Hz: {abs(f2):.3g} m/s² "
-                           f"peak at {2 * p1:g} V, head/feet {abs(res.transmissibility):.2f} "
-                           f"(predicted {abs(res.predicted_transmissibility):.2f})", **res.to_dict())
-        self._probe_first_step(f, 2 * p1)
+        """Before the first step: :class:`protocols.loop_check.LoopCheck` (the rig's loop
+        check and, where needed, the probe at the first step's frequency)."""
+        LoopCheck(self.drive, self.level, self.gains, self.emitter, self.plan, self.first,
+                  self.predict, self.opt, self.max_drive_v_peak).run()
         self._motion_mark = self.exposure.motion_s
-
-    def _probe_first_step(self, f_check: float, v_check: float) -> None:
-        """Where the first step's frequency ``f1`` is not the loop check's (that one is chosen
-        where a swap of the feet and head channels shows, ``safety.loop_check_frequency``),
-        and the prediction there rests on almost nothing (``u`` beyond ``approach_uncertainty``),
-        the gain is measured there too, at a small drive, so the first step rests on a
-        measurement at its own frequency rather than on an extrapolation a decade away (near
-        the loaded platform's own mode the drive it needs changes 2.5x between 2 and 2.5 Hz on
-        the simulated rig): a glide from the loop check's drive ``v_check`` (V peak) to at most
-        that drive and never beyond half the target by the prediction at its low end, the level
-        loop's settle, fits until two windows agree; the head and platform limits checked
-        before it moves. The drive stays on: the first step ramps from here."""
-        step = self.plan[self.first]
-        f1, target = step.frequency_hz, step.level_m_s2_peak
-        if f1 == f_check:
-            return
-        g, u = self.gains.predict(f1)
-        source = self.gains.last_source
-        if g is not None and u <= self.opt.approach_uncertainty:
-            return                  # an honest prediction there already (the platform's
-                                    # calibration and the loop check): the step glides to it
-        low = None if g is None else g * (1.0 - min(u, 0.5))      # V per m/s², its low end
-        v = v_check if low is None else min(v_check, 0.5 * target * low)
-        self.level.check_new_frequency(f1, v, low, abs(complex(self.predict(f1))))
-        self.drive.move_to(f1, v)
-        a = self._approach_fit(f1)
-        self._check_probe_level(a)
-        spread = max(self._fit_spread, 2.0 * self.level.noise_m_s2_peak / max(a, 1e-12))
-        self.gains.remember_probe(f1, v, a, spread,
-                                  predicted=g if source == "physical" else None)
-        self.emitter.event("loop_check", f"probe at the first step's {f1:g} Hz: {a:.3g} m/s² peak "
-                           f"at {v:.3g} V", frequency_hz=f1, drive_v_peak=v, feet_m_s2_peak=a,
-                           uncertainty=spread)
-
-    def _check_probe_level(self, a: float) -> None:
-        target = self.plan[self.first].level_m_s2_peak
-        if a > 0.75 * target:
-            raise SafetyFault(f"loop check: the probe drive already gives {a:.3g} m/s² peak "
-                              f"(target {target:.3g}): the rig's gain is implausibly high", "loop_check")
 
     # ------------------------------------------------------------------ a step
     def run_step(self, step: Step) -> R.StepResult:
@@ -211,7 +120,7 @@ class StepRunner:
             # a measurement here, unless that level is below 1 % of the target or 5x the noise
             # of the loop check: then the drive only doubles); the settle's own level check
             # then confirms it, so an accurate update costs no second fit
-            a = self._approach_fit(f)
+            a, _spread = self.level.fit_settled(f)
             if not land.within(a):
                 before = d.drive
                 self.level.update(land, a, 50.0)
@@ -371,34 +280,6 @@ class StepRunner:
         before = d.drive if d.output_is_on else 0.0
         d.move_to(step.frequency_hz, mv.v, mv.need)
         mv.change = abs(d.drive - before) / max(d.drive, before, 1e-12)
-
-    def _approach_fit(self, f: float) -> float:
-        """The feet level (m/s² peak) at an approach's drive, for the update to the target:
-        after the level loop's short settle, level fits over consecutive windows until two
-        agree within ``fit_agree`` (the transient of the move has decayed: near a lightly
-        damped mode, e.g. the loaded platform's near 2.5 Hz on the simulated rig, one short fit
-        missed by 3 % and cost two more updates), at most ``fit_max_windows``; the level is
-        that of the last two windows together (the head's too, for the limit check of the
-        update); the relative difference of the last two windows is kept (``_fit_spread``)."""
-        d, opt, lv = self.drive, self.opt, self.level
-        d.run_for(max(opt.level_settle_cycles / f, opt.level_settle_s), Phase.LEVEL)
-        n_s = max(opt.level_fit_cycles / f, opt.level_fit_s)
-        last = None
-        self._fit_spread = 1.0
-        for _ in range(max(1, opt.fit_max_windows)):
-            feet, head, _ = d.collect(n_s, Phase.LEVEL)
-            amp = fit_amplitude(feet, d.fs, f)
-            lv.last_feet_m_s2_peak, lv.last_head_m_s2_peak = amp, fit_amplitude(head, d.fs, f)
-            if last is not None:
-                self._fit_spread = abs(amp / last[2] - 1.0) if last[2] > 0 else 1.0
-                agree = last[2] > 0 and abs(amp / last[2] - 1.0) <= opt.fit_agree
-                both_f, both_h = np.concatenate((last[0], feet)), np.concatenate((last[1], head))
-                lv.last_feet_m_s2_peak = fit_amplitude(both_f, d.fs, f)
-                lv.last_head_m_s2_peak = fit_amplitude(both_h, d.fs, f)
-                if agree:
-                    break
-            last = (feet, head, amp)
-        return lv.last_feet_m_s2_peak
 
     def skipped(self) -> None:
         """A step was skipped (the engine ramped the drive down): the next step's level

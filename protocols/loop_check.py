@@ -1,0 +1,132 @@
+"""The loop check before any motion of a sweep, and the probe at the first step's frequency.
+
+:class:`LoopCheck` drives one plan frequency (``safety.loop_check_frequency``: where a swap of
+the feet and head channels shows) at two small drives after measuring the noise with the drive
+off, and refuses the rig unless ``safety.evaluate_loop_check`` passes; the gain it measured is
+the first point of the platform's gain (``platform_gain.PlatformGain``). Where the first step's
+frequency is another and the prediction there rests on almost nothing, the gain is probed there
+too (:meth:`LoopCheck._probe_first_step`). :func:`loop_check_allowance_s` is the motion all of
+it may take, for the plan's motion bound (``protocols.bounds``).
+Units: Hz, m/s² peak, V peak, s of rig time.
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable, Sequence
+
+from protocols.drive import Drive
+from protocols.emitter import Emitter
+from protocols.estimate import fit_amplitude, fit_last_cycles
+from protocols.interfaces import Phase
+from protocols.level import LevelLoop
+from protocols.options import EngineOptions
+from protocols.plan import Step
+from protocols.platform_gain import PlatformGain
+from protocols.safety import LoopCheckResult, SafetyFault, evaluate_loop_check, loop_check_frequency
+
+
+def loop_check_allowance_s(plan: Sequence[Step], first: int, predict: Callable[[float], complex],
+                           options: EngineOptions) -> float:
+    """The loop check's motion (s of rig time) as :meth:`LoopCheck.run` runs it: two ramps
+    (0 -> p and p -> 2p over at least ``ramp_cycles`` cycles: 1.5 x 8 cycles), each followed
+    by a settle and a fit, and one ramp timeout; where the first step's frequency is another,
+    the probe there (:meth:`LoopCheck._probe_first_step`: a glide of at most ``ramp_cycles``
+    cycles, the level loop's settle, up to ``fit_max_windows`` fits, a ramp timeout)."""
+    f = loop_check_frequency([s.frequency_hz for s in plan[first:]], predict)
+    fit_s = max(options.probe_fit_s, 5.0 / f)
+    settle_s = max(options.level_settle_cycles / f, options.level_settle_s)
+    total = 1.5 * options.ramp_cycles / f + 2 * (settle_s + fit_s) + options.ramp_timeout_s
+    f1 = plan[first].frequency_hz
+    if f1 != f:
+        total += (options.ramp_cycles / f1 + max(options.level_settle_cycles / f1, options.level_settle_s)
+                  + max(1, options.fit_max_windows) * max(options.level_fit_cycles / f1,
+                                                          options.level_fit_s)
+                  + options.ramp_timeout_s)
+    return total
+
+
+class LoopCheck:
+    """The loop check of one session on ``drive`` (see the module doc): ``level`` (its noise
+    and last fits are set here), ``gains`` (the points measured here are remembered),
+    ``plan`` from index ``first``, ``predict(f) -> complex`` the predicted head/feet
+    transmissibility, ``max_drive_v_peak`` the session's drive ceiling (V peak)."""
+
+    def __init__(self, drive: Drive, level: LevelLoop, gains: PlatformGain, emitter: Emitter,
+                 plan: Sequence[Step], first: int, predict: Callable[[float], complex],
+                 options: EngineOptions, max_drive_v_peak: float):
+        self.drive, self.level, self.gains, self.emitter = drive, level, gains, emitter
+        self.plan, self.first, self.predict, self.opt = tuple(plan), int(first), predict, options
+        self.max_drive_v_peak = float(max_drive_v_peak)
+
+    def run(self) -> None:
+        """Small drive at one frequency: noise, then two drives; see safety.evaluate_loop_check.
+        Then the probe at the first step's frequency where it is needed. The drive stays on."""
+        d = self.drive
+        f = loop_check_frequency([s.frequency_hz for s in self.plan[self.first:]], self.predict)
+        fit_s = max(self.opt.probe_fit_s, 5.0 / f)
+        d.freq = f
+        feet, _h, _ = d.collect(fit_s, Phase.IDLE)
+        noise = fit_amplitude(feet, d.fs, f)
+        self.level.noise_m_s2_peak = noise
+        p1 = min(self.opt.probe_drive_v_peak, 0.1 * self.max_drive_v_peak)
+        amps = []
+        for v in (p1, 2 * p1):
+            if d.output_is_on:
+                d.set_drive(v, Phase.RAMP)
+            else:
+                d.output_on(f, v)
+            d.run_for(max(self.opt.level_settle_cycles / f, self.opt.level_settle_s), Phase.RAMP)
+            fe, he, first = d.collect(fit_s, Phase.RAMP)
+            pf, ph = fit_last_cycles(fe, d.fs, f, first), fit_last_cycles(he, d.fs, f, first)
+            amps.append((pf, ph))
+            self._check_probe_level(abs(pf))
+        (f1, h1), (f2, h2) = amps
+        res = LoopCheckResult(f, (p1, 2 * p1), (abs(f1), abs(f2)), (abs(h1), abs(h2)),
+                              2 * p1 / max(abs(f2), 1e-12), (abs(f2) / max(abs(f1), 1e-12)) / 2.0,
+                              h2 / f2 if abs(f2) > 0 else complex(math.nan),
+                              complex(self.predict(f)), noise)
+        evaluate_loop_check(res)
+        self.gains.remember(f, 2 * p1, abs(f2))
+        self.emitter.event("loop_check", f"loop check passed at {f:g} Hz: {abs(f2):.3g} m/s² "
+                           f"peak at {2 * p1:g} V, head/feet {abs(res.transmissibility):.2f} "
+                           f"(predicted {abs(res.predicted_transmissibility):.2f})", **res.to_dict())
+        self._probe_first_step(f, 2 * p1)
+
+    def _probe_first_step(self, f_check: float, v_check: float) -> None:
+        """Where the first step's frequency ``f1`` is not the loop check's (that one is chosen
+        where a swap of the feet and head channels shows, ``safety.loop_check_frequency``),
+        and the prediction there rests on almost nothing (``u`` beyond ``approach_uncertainty``),
+        the gain is measured there too, at a small drive, so the first step rests on a
+        measurement at its own frequency rather than on an extrapolation a decade away (near
+        the loaded platform's own mode the drive it needs changes 2.5x between 2 and 2.5 Hz on
+        the simulated rig): a glide from the loop check's drive ``v_check`` (V peak) to at most
+        that drive and never beyond half the target by the prediction at its low end, the level
+        loop's settle, fits until two windows agree; the head and platform limits checked
+        before it moves. The drive stays on: the first step ramps from here."""
+        step = self.plan[self.first]
+        f1, target = step.frequency_hz, step.level_m_s2_peak
+        if f1 == f_check:
+            return
+        g, u = self.gains.predict(f1)
+        source = self.gains.last_source
+        if g is not None and u <= self.opt.approach_uncertainty:
+            return                  # an honest prediction there already (the platform's
+                                    # calibration and the loop check): the step glides to it
+        low = None if g is None else g * (1.0 - min(u, 0.5))      # V per m/s², its low end
+        v = v_check if low is None else min(v_check, 0.5 * target * low)
+        self.level.check_new_frequency(f1, v, low, abs(complex(self.predict(f1))))
+        self.drive.move_to(f1, v)
+        a, fit_spread = self.level.fit_settled(f1)
+        self._check_probe_level(a)
+        spread = max(fit_spread, 2.0 * self.level.noise_m_s2_peak / max(a, 1e-12))
+        self.gains.remember_probe(f1, v, a, spread,
+                                  predicted=g if source == "physical" else None)
+        self.emitter.event("loop_check", f"probe at the first step's {f1:g} Hz: {a:.3g} m/s² peak "
+                           f"at {v:.3g} V", frequency_hz=f1, drive_v_peak=v, feet_m_s2_peak=a,
+                           uncertainty=spread)
+
+    def _check_probe_level(self, a: float) -> None:
+        target = self.plan[self.first].level_m_s2_peak
+        if a > 0.75 * target:
+            raise SafetyFault(f"loop check: the probe drive already gives {a:.3g} m/s² peak "
+                              f"(target {target:.3g}): the rig's gain is implausibly high", "loop_check")
