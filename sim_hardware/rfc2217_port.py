@@ -24,6 +24,7 @@ from typing import Callable
 
 from serial import rfc2217
 from sim_hardware.loopback import listen_on_loopback
+from sim_hardware.stop_pipe import StopPipe
 
 
 class ModemLines:
@@ -79,7 +80,7 @@ class Rfc2217Port:
         self.on_lines = on_lines
         self._listen, self.port = listen_on_loopback(1)
         self.url = f"rfc2217://127.0.0.1:{self.port}"
-        self._stop_r, self._stop_w = os.pipe()
+        self._stop = StopPipe()
         self._busy = False
         self._client: socket.socket | None = None
         self._thread = threading.Thread(target=self._run, name="sim-rfc2217", daemon=True)
@@ -88,14 +89,7 @@ class Rfc2217Port:
         self._thread.start()
 
     def stop(self) -> None:
-        os.write(self._stop_w, b"x")
-        if self._thread.is_alive():
-            self._thread.join(2.0)
-        for fd in (self._stop_r, self._stop_w):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        self._stop.stop_thread(self._thread)
         self._listen.close()
 
     def pending(self) -> bool:
@@ -113,8 +107,8 @@ class Rfc2217Port:
 
     def _run(self) -> None:
         while True:
-            r, _, _ = select.select([self._listen, self._stop_r], [], [])
-            if self._stop_r in r:
+            r, _, _ = select.select([self._listen, self._stop.fd], [], [])
+            if self._stop.fd in r:
                 return
             try:
                 client, _ = self._listen.accept()
@@ -125,11 +119,8 @@ class Rfc2217Port:
             finally:
                 self._client = None
                 client.close()
-            if self._stopping():
+            if self._stop.is_set():
                 return
-
-    def _stopping(self) -> bool:
-        return bool(select.select([self._stop_r], [], [], 0)[0])
 
     def _serve(self, client: socket.socket) -> None:
         client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -155,8 +146,8 @@ class Rfc2217Port:
         self._client = client
         try:
             while True:
-                r, _, _ = select.select([client, dev, self._stop_r], [], [])
-                if self._stop_r in r:
+                r, _, _ = select.select([client, dev, self._stop.fd], [], [])
+                if self._stop.fd in r:
                     return
                 if client in r:
                     self._busy = True

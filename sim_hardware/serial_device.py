@@ -16,6 +16,7 @@ import tty
 from typing import Callable
 
 from daq import exciter_protocol as P
+from sim_hardware.stop_pipe import StopPipe
 
 
 class PtySerialDevice:
@@ -35,7 +36,7 @@ class PtySerialDevice:
         self._poll = select.poll()
         self._poll.register(self.master, select.POLLIN)
         self._busy = False          # a line is being read or answered
-        self._stop_r, self._stop_w = os.pipe()
+        self._stop = StopPipe()
         self._thread = threading.Thread(target=self._run, name="sim-serial", daemon=True)
         self._buf = bytearray()
 
@@ -43,10 +44,8 @@ class PtySerialDevice:
         self._thread.start()
 
     def stop(self) -> None:
-        os.write(self._stop_w, b"x")
-        if self._thread.is_alive():
-            self._thread.join(2.0)
-        for fd in (self.master, self.slave, self._stop_r, self._stop_w):
+        self._stop.stop_thread(self._thread)
+        for fd in (self.master, self.slave):
             try:
                 os.close(fd)
             except OSError:
@@ -77,8 +76,8 @@ class PtySerialDevice:
 
     def _run(self) -> None:
         while True:
-            r, _, _ = select.select([self.master, self._stop_r], [], [])
-            if self._stop_r in r:
+            r, _, _ = select.select([self.master, self._stop.fd], [], [])
+            if self._stop.fd in r:
                 return
             self._busy = True
             try:
@@ -92,7 +91,7 @@ class PtySerialDevice:
         except BlockingIOError:
             return
         except OSError:   # no client has the slave open right now
-            select.select([self._stop_r], [], [], 0.01)
+            self._stop.wait(0.01)
             return
         self._buf += data
         while True:
