@@ -3,31 +3,18 @@
 import numpy as np
 import pytest
 
-from daq import (DeviceFault, DeviceTimeout, ProtocolError, RigConfig, SensorClipping, SensorFault,
-                 StreamLost, open_rig)
+from daq import DeviceFault, DeviceTimeout, ProtocolError, SensorClipping, SensorFault, StreamLost
 
-sim_hardware = pytest.importorskip("sim_hardware")
+pytest.importorskip("sim_hardware")
+from support.sim_rigs import opened_sim_rigs  # noqa: E402
 pytestmark = pytest.mark.timeout(60)
 FS = 1000
 
 
 @pytest.fixture
 def rig():
-    sims = []
-
-    def make(**kw):
-        sim = sim_hardware.SimRig(speed=20, seed=3, **kw)
-        sims.append(sim)
-        r = open_rig(RigConfig.from_announcement(sim.start()))
-        sims.append(r)
-        return sim, r
-
-    yield make
-    for obj in reversed(sims):
-        try:
-            obj.close() if hasattr(obj, "exciter") else obj.stop()
-        except Exception:  # noqa: BLE001 - cleanup of a rig a test deliberately broke
-            pass
+    with opened_sim_rigs(speed=20, seed=3) as make:
+        yield make
 
 
 def amplitude_at(x, f_hz):

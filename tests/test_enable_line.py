@@ -16,11 +16,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from daq import DeviceTimeout, RigConfig, open_rig
+from daq import DeviceTimeout
 from daq.config import RigConfigError, load_rig_config
 from daq.serial_exciter import SerialExciter
 from sim_hardware import SimRig
 from support.engine_harness import run_in_process, tiny_protocol
+from support.sim_rigs import opened_sim_rigs
 
 pytestmark = pytest.mark.timeout(90)
 FS = 1000
@@ -40,21 +41,8 @@ def amplitude_at(x, f_hz):
 @pytest.fixture
 def wired():
     """A simulated rig whose amplifier inhibit is wired to RTS, opened as a session does."""
-    made = []
-
-    def make(enable_line="rts", **kw):
-        sim = SimRig(speed=20, seed=5, enable_line=enable_line, **kw)
-        made.append(sim)
-        r = open_rig(RigConfig.from_announcement(sim.start()))
-        made.append(r)
-        return sim, r
-
-    yield make
-    for obj in reversed(made):
-        try:
-            obj.close() if hasattr(obj, "exciter") else obj.stop()
-        except Exception:  # noqa: BLE001 - cleanup of a rig a test deliberately broke
-            pass
+    with opened_sim_rigs(speed=20, seed=5, enable_line="rts") as make:
+        yield make
 
 
 def _feet(r, n=500, f_hz=8.0) -> float:
