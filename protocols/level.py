@@ -81,26 +81,6 @@ class GainMemory:
     def __bool__(self) -> bool:
         return bool(self.points)
 
-    def probe_fraction(self, frequency_hz: float) -> float:
-        """Fraction of the predicted drive to start a step at (approach from below, then one
-        update to the target): 0.5 within 0.2 octave of a converged step, 0.25 within 0.5
-        octave, else 0.1. On the simulated rig the drive per m/s² changes by up to ~5x between
-        frequencies an octave apart (the body's resonance loads the platform), so a far jump
-        starts low enough to stay below the target even then."""
-        if not self.points:
-            return 0.1
-        near = min(abs(math.log2(frequency_hz / f)) for f in self.points)
-        return 0.5 if near <= 0.2 else 0.25 if near <= 0.5 else 0.1
-
-    def predict_low(self, frequency_hz: float) -> float | None:
-        """The lower of the nearest point's gain and :meth:`predict` (V per m/s² peak): the
-        cautious prediction for a first drive."""
-        g = self.predict(frequency_hz)
-        if g is None:
-            return None
-        f1 = min(self.points, key=lambda f: abs(math.log(f / frequency_hz)))
-        return min(g, self.points[f1])
-
     def predict(self, frequency_hz: float) -> float | None:
         """Predicted V per m/s² peak at ``frequency_hz``, or None when nothing is known."""
         if not self.points:

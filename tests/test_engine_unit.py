@@ -203,7 +203,6 @@ def test_level_controller_bounds_and_gain_memory():
     g.remember(10.0, 1.0, 2.0)
     g.remember(20.0, 2.0, 2.0)
     assert abs(g.predict(14.142) - 0.7071) < 1e-3   # log-log interpolation
-    assert g.probe_fraction(21.0) == 0.5 and g.probe_fraction(28.0) == 0.25 and g.probe_fraction(60.0) == 0.1
 
 
 def test_fit_amplitude_whole_cycles_with_gaps():
