@@ -190,9 +190,15 @@ def test_speed_max_runs_only_as_far_as_the_consumer_reads(sim):
         # or what has arrived, whichever is later)
         ahead = (acq.newest_sample() + 1) / 1000 - read_s
         assert 0 <= ahead <= 0.1 + LEAD_S + 0.03
+        # the consumer looks away: the rig may still run up to its hold (a rig thread that
+        # lagged the hold on a busy host catches up: +0.195 s seen at load ~3), never beyond,
+        # and then it stops
         before = s.rig_time_s
-        time.sleep(0.3)                                      # the consumer looks away
-        assert s.rig_time_s - before < 0.05
+        time.sleep(0.3)
+        caught_up = s.rig_time_s
+        assert caught_up - before <= 0.1 + LEAD_S + 0.03
+        time.sleep(0.3)
+        assert s.rig_time_s - caught_up < 0.05
         assert read_s / wall > 5                              # and it is fast when read
     finally:
         rig.close()
