@@ -22,8 +22,10 @@ approach_uncertainty to need x min(1, (1 + tol) / (1 + u)), else approaches from
 need x (1 - u)): ``land`` = the drive it sets gives a level within land_fraction x the
 tolerance (0.8 %) with no update; ``OVER`` = above target x (1 + tolerance) (a safety defect:
 the prediction was over-confident). Cases: each subject with the platform's calibration
-right (claiming 5 %) and off by 20 % (M +20 %, k -20 %, c +20 %, force per volt -20 %, still
-claiming 5 %), and without a calibration; ``--noise``: each measured level off by a relative
+right (claiming 1 %, as the simulated rig's does) and off by 20 % (M +20 %, k -20 %, c +20 %,
+force per volt -20 %, still claiming 1 %: the dangerous one, which the first points must
+catch), and without a calibration; the source of a prediction is marked ``*`` where it held
+the calibration to its claim (the points agreed with it so far); ``--noise``: each measured level off by a relative
 normal error of that sd (the simulated rig's own is ~0.02 %).
 
 Run: python benchmarks/bench_prediction.py [--verbose] [--loop-check rule|first] [--noise 0.001]
@@ -98,7 +100,10 @@ class TruePlant:
         return v
 
 
-def platform_prior(params: RigParams, off=(1.0, 1.0, 1.0, 1.0), rel=0.05) -> PlatformPrior:
+CLAIM = 0.01                     # what the simulated rig's calibration claims (sim_hardware.rig)
+
+
+def platform_prior(params: RigParams, off=(1.0, 1.0, 1.0, 1.0), rel=CLAIM) -> PlatformPrior:
     return PlatformPrior(params.moving_mass_kg * off[0], params.stiffness_N_per_m * off[1],
                          params.damping_N_s_per_m * off[2], params.force_per_volt_N * off[3], rel)
 
@@ -130,7 +135,7 @@ def replay(plant: TruePlant, mass, freqs, target, tol, loop_hz, prior, noise=0.0
         true = v / target
         if g is None:
             g = float("nan")
-        rows.append((f, g, true, u, source))
+        rows.append((f, g, true, u, source + ("*" if pg.last_trusted else "")))
         a = measured(target)
         pg.remember(f, v, a)
         t0 = time.perf_counter()

@@ -12,13 +12,28 @@ unknowns fitted to the converged steps: ``s`` (V/N), the platform's moving mass 
 suspension stiffness ``k`` (N/m) and damping ``c`` (N s/m), and ``μ``, ``λ``: how much heavier
 and how much stiffer (frequency scale) the person on the platform is than the model predicts.
 
-**Prior.** With the empty platform's calibration (:class:`PlatformPrior`, the rig file's
-``[platform]`` table) ``s``, ``M``, ``k``, ``c`` start from it, held to its relative
-uncertainty but never tighter than ``PRIOR_FLOOR`` (10 %: a calibration can be off, so it is
-fitted weakly and the points soon decide), and ``μ = λ = 1`` ± ``SIGMA_MU``,
-``SIGMA_LN_LAMBDA`` (people differ from the model): the form predicts from the very first
-point (the loop check). Without a calibration the form needs ``MIN_FREQUENCIES`` points and
-the :class:`protocols.level.GainMemory` predicts before.
+**Prior, and the test of the calibration.** With the empty platform's calibration
+(:class:`PlatformPrior`, the rig file's ``[platform]`` table) ``s``, ``M``, ``k``, ``c`` start
+from it, and ``μ = λ = 1`` ± ``SIGMA_MU``, ``SIGMA_LN_LAMBDA`` (people differ from the model):
+the form predicts from the very first point (the loop check). The calibration is held to its
+stated relative uncertainty, never tighter than ``CALIBRATION_FLOOR`` (1 %: the amplifier's
+compression changes the gain by up to ~0.5 % over the drive range, the drive's hold and the
+nodes' anti-alias filter by up to 0.9 % at 50 Hz on the simulated rig, neither in the form),
+only while the points agree with it: each fit also fits all points with that tight prior
+(unweighted), and once its chi-square (points and the prior's pulls) passes the ``AGREE_P``
+quantile for as many degrees of freedom as points, the calibration is taken as at least
+``PRIOR_FLOOR`` (10 %, fitted weakly: the points decide) for good. A calibration 20 % off that
+claims 1 % fails at the loop check's point (20 Hz) already. And a point tests only what it
+sees: 20 Hz tests ``s (M + μ M_app)``, hardly ``k`` (``k/ω²`` is 2 kg of 67 there), so a
+prediction more than ``TESTED_OCTAVES`` from every point (the first step's 2 Hz from the loop
+check's 20 Hz) uses the weak fit (u then asks for the first step's probe), and a trusted
+prediction's ``u`` is at least its difference from the weak fit's (where the points alone say
+otherwise; e.g. the force per volt 20 % off, claiming 1 %, for in-50th-male at 2.5 Hz, +62 %,
+before this gave +16 % on the level). A calibration wrong in one parameter only, which ``μ``
+absorbs at the points so far (offline: M -20 %, k or c off 5-20 %, claiming 1 %, for
+in-50th-male), can still give one step a first drive above the tolerance, as the weak prior
+alone does at the same steps. Without a calibration the form
+needs ``MIN_FREQUENCIES`` points and the :class:`protocols.level.GainMemory` predicts before.
 
 **Fit** (in a background thread, :meth:`PlatformGain.start_fit`): least squares on ln |V/a|,
 each point ± ``SIGMA_POINT`` and weighted toward the next step's frequency
@@ -43,20 +58,32 @@ where the model's apparent mass changes fast with frequency: the body's resonanc
 the lightly damped arm mode near 28 Hz). ``φ`` is learnt from the misses: ``PHI_GAIN`` x the
 rms of the last ``PHI_LAST`` realised misses beyond what (1) and (2) explained over the rms of
 the local sd predicted for them (pooled: a step where the model barely differs locally does
-not blow it up; 1 before any miss: a subject like the model misses far below that sd and is
-soon trusted, one unlike it is not). And ``u`` is at least ``REALISED``
+not blow it up; a miss whose predicted local sd is below the fit's own sd says nothing of the
+shape and is not counted, e.g. the probe's predicted from the loop check; at least 1 until
+``PHI_N`` misses are known within an octave: one small miss does not tell the predicted
+subject from us-50th-male-table-3.4, which is missed by +3.2 % at 3 Hz after two small ones).
+And ``u`` is at least ``REALISED``
 x the last miss within an octave grown as it grew over the one before (plus the growth, or
 times the ratio up to 3: a subject's misses run in sequence and grow through the resonance,
 1, 3, 8, 14 % at 5-6.5 Hz for in-subject-mj on the us-50th-male model), at least ``MIN_UNCERTAINTY``; without a calibration ``UNKNOWN`` beyond an
-octave from any point. Offline replay (``benchmarks/bench_prediction.py``) against the
-simulated rig's plant: no replayed subject with a calibration (right or 20 % off) gets a first
-drive above target x (1 + tolerance) at any step, with the measured levels exact or ± 0.1 %
-(at ± 0.2 % one step does: in-subject-mj at 5.5 Hz, the onset of a resonance the model
-misses, +2.6 %). What the form reaches there: the predicted subject 37/37 steps within
-0.8 %, 33/37 trusted enough to land; a subject unlike the model (in-50th-male on the
-us-50th-male model) 22/37 within 0.8 % (misses of 2-6 % through its resonance at 6-10 Hz,
--10 % at the lightly damped arm mode near 28 Hz, which no point below it announces), 11/37
-land: landing more of such a subject needs the level corrected inside the settle.
+octave from any point.
+
+**Offline replay** (``benchmarks/bench_prediction.py``, the calibration claiming 1 % as the
+simulated rig's does) against the simulated rig's plant: no replayed subject with a calibration
+right or 20 % off gets a first drive above target x (1 + tolerance) at any step, with the
+measured levels exact or ± 0.1 %. The predicted subject: 37/37 steps within 0.8 %, 35/37 land
+(33/37 with the calibration held to 10 %); not 2.5 Hz: near the loaded platform's mode
+``|M_tot - k/ω²|`` is 15 of 28 kg, so 1 % in ``k`` alone is ~1.5 % on the ratio to 2 Hz and
+``λ`` (± 0.15, hardly seen by 2 and 20 Hz) more, u ~37 %; nor 3 Hz (one small miss, above).
+The heavy subject (x 1.3) 34/37. A subject unlike the model (in-50th-male on the us-50th-male
+model) 22/37 within 0.8 % (misses of 2-6 % through its resonance at 6-10 Hz, -10 % at the
+lightly damped arm mode near 28 Hz, which no point below it announces), 13/37 land. Its
+3 Hz step was missed by +36 % (u 50 %) with the calibration held weakly: near the mode the
+drive is a small difference of large masses, and six free parameters fitted to 2 and 2.5 Hz
+let ``k`` take up the subject's shape (k +4 %, μ 0.87), which 3 Hz then extrapolates; with the
+calibration held (``k`` at 1 %, ``μ`` 0.76, ln ``λ`` 0.06) the miss is +8 % (u 41 %), the
+rest of the subject's apparent-mass shape; the points then disagree with model and
+calibration together (chi-square 53 at 3.5 Hz) and the calibration is held weakly from there.
 Units: Hz, V peak, m/s² peak, kg, N/m, N s/m.
 """
 from __future__ import annotations
@@ -68,6 +95,7 @@ from typing import Callable
 
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.stats import chi2 as chi2_dist
 
 from protocols.level import GainMemory
 
@@ -79,7 +107,14 @@ LOCAL_OCTAVES = 0.3       # a fit toward the next frequency weighs the points wi
 SIGMA_POINT = 0.003       # a converged point's own scatter (noise, level within tolerance)
 SIGMA_MU = 0.3            # prior: how much heavier or lighter than the model a person is
 SIGMA_LN_LAMBDA = 0.15    # prior: how much stiffer (frequency scale, ln) a person is
-PRIOR_FLOOR = 0.1         # a calibration's relative sd is taken as at least this (fitted weakly)
+CALIBRATION_FLOOR = 0.01  # a calibration's relative sd is taken as at least this while the
+                          # points agree with it (the amplifier's compression, <= 0.5 % over
+                          # the drive range, the drive's hold and anti-alias filter, <= 0.9 %
+                          # up to 50 Hz, are not in the form) ...
+PRIOR_FLOOR = 0.1         # ... and as at least this once they do not (fitted weakly)
+TESTED_OCTAVES = 1.0      # ... and only for a prediction within this of a point
+AGREE_P = 0.99            # the points agree with the calibration while the chi-square of
+                          # its fit is below this quantile (``_agrees``)
 LOCAL_MU = 0.05           # the model's shape mismatch near a frequency, at unit scale φ:
 LOCAL_LN_LAMBDA = 0.03    # μ and ln λ not learnt by the fit (the subject is not the model)
 COVERAGE = 2.0            # u is this many standard deviations of the prediction
@@ -87,6 +122,7 @@ REALISED = 2.0            # ... and at least this x the last miss nearby, grown 
 PHI_GAIN = 3.0            # φ: this x the rms of the last PHI_LAST misses over the rms of the
 PHI_LAST = 3              # local sd predicted for them, within PHI_MIN..PHI_MAX (1 before
 PHI_MIN, PHI_MAX = 0.02, 10.0   # any miss is known)
+PHI_N = 2                 # φ < 1 only from at least this many misses nearby
 SDL_FLOOR = 0.005         # a miss is counted in units of at least this local sd
 TREND = 0.5               # share of the residual's slope over the last two points extrapolated
 
@@ -124,6 +160,8 @@ class _Fit:
     q: np.ndarray
     cov: np.ndarray
     points: dict
+    tight: bool = False       # the calibration held to its stated uncertainty
+    chi2: float = 0.0         # the fit's chi-square (points and prior pulls)
 
 
 class PlatformGain:
@@ -151,19 +189,34 @@ class PlatformGain:
         #                                    variance from the fit and the point) predicted there
         self._z: list[tuple[float, float, float]] = []   # (Hz, miss beyond the fit, that sd)
         self.last_source = "none"               # what the last prediction rested on
-        self._prior_q, self._prior_sd = self._prior()
-        self._fit: _Fit | None = None
-        self._last_q: np.ndarray | None = None
+        # the calibration is held to its stated uncertainty while the points agree with it
+        self.trusting = (platform is not None
+                         and float(platform.relative_uncertainty) < PRIOR_FLOOR)
+        self._priors = {True: self._prior(CALIBRATION_FLOOR), False: self._prior(PRIOR_FLOOR)}
+        self._fit: _Fit | None = None            # the newest fit (tight while trusting)
+        self._weak: _Fit | None = None           # ... and with the calibration held weakly
+        self.last_trusted = False                # the last prediction held the calibration
+        self._last_q: dict[bool, np.ndarray] = {}
         self._worker: threading.Thread | None = None
+        self.chi2 = 0.0                          # of the last test of the calibration
 
-    def _prior(self) -> tuple[np.ndarray, np.ndarray]:
-        """Prior mean and standard deviation of the parameters (inf: not held)."""
+    @property
+    def _prior_q(self) -> np.ndarray:
+        return self._priors[self.trusting][0]
+
+    @property
+    def _prior_sd(self) -> np.ndarray:
+        return self._priors[self.trusting][1]
+
+    def _prior(self, floor: float) -> tuple[np.ndarray, np.ndarray]:
+        """Prior mean and standard deviation of the parameters (inf: not held), the
+        calibration's relative sd taken as at least ``floor``."""
         inf = np.inf
         if self.platform is None:
             return (np.array([0.0, 50.0, 0.0, 0.0, 1.0, 0.0]),
                     np.array([inf, inf, inf, inf, SIGMA_MU, SIGMA_LN_LAMBDA]))
         p = self.platform
-        r = max(float(p.relative_uncertainty), PRIOR_FLOOR)
+        r = max(float(p.relative_uncertainty), floor)
         return (np.array([-math.log(p.force_per_volt_N), p.moving_mass_kg, p.stiffness_N_per_m,
                           p.damping_N_s_per_m, 1.0, 0.0]),
                 np.array([r, r * p.moving_mass_kg, r * p.stiffness_N_per_m,
@@ -204,8 +257,9 @@ class PlatformGain:
         spread = self._spread.get(f)
         if spread is not None:
             sdl, var = spread
-            excess = math.sqrt(max(0.0, math.log1p(e) ** 2 - var))
-            self._z.append((f, excess, max(sdl, SDL_FLOOR)))
+            if sdl * sdl >= var:      # else the fit's own uncertainty swamps the shape's
+                excess = math.sqrt(max(0.0, math.log1p(e) ** 2 - var))
+                self._z.append((f, excess, max(sdl, SDL_FLOOR)))
 
     def remember_probe(self, frequency_hz: float, drive_v_peak: float, feet_m_s2_peak: float,
                        uncertainty: float, predicted: float | None = None) -> None:
@@ -246,7 +300,23 @@ class PlatformGain:
             self._worker.join(timeout_wall_s)
 
     def _fit_now(self, points: dict[float, float], toward_hz: float | None = None) -> None:
-        self._fit = self._fitted_to(points, toward_hz)
+        weak = self._fitted_to(points, toward_hz, False)
+        if self.trusting:
+            fit = self._fitted_to(points, toward_hz, True)
+            if self._agrees(points):
+                self._fit, self._weak = fit, weak
+                return
+            self.trusting = False           # for good: the points disagree with it
+        self._fit = self._weak = weak
+
+    def _agrees(self, points: dict[float, float]) -> bool:
+        """Whether the points agree with the calibration held to its stated uncertainty: the
+        chi-square of the form fitted to all of them (unweighted, each ``SIGMA_POINT``) with
+        that prior (its pull on each held parameter included) below the ``AGREE_P`` quantile
+        for as many degrees of freedom as points."""
+        fit = self._fitted_to(points, None, True, remember=False)
+        self.chi2 = fit.chi2
+        return fit.chi2 <= chi2_dist.ppf(AGREE_P, len(points))
 
     # ------------------------------------------------------------------ prediction
     def predict(self, frequency_hz: float) -> tuple[float | None, float]:
@@ -263,21 +333,30 @@ class PlatformGain:
         if distance_oct < 0.01 and not self.errors:    # measured here before (the loop check)
             self.last_source = "probe"
             return pts[near], SAME_FREQUENCY
-        fit = self._fit
+        # the calibration held to its stated uncertainty only within TESTED_OCTAVES of a point
+        # (one far away tests little of it: 20 Hz tests s (M + μ M_app), not k)
+        fit = self._fit if distance_oct <= TESTED_OCTAVES else self._weak
         if self._mass is not None and fit is None and self.platform is not None:
-            fit = _Fit(self._prior_q, np.diag(self._prior_sd ** 2), {})
+            q0, sd0 = self._priors[False]
+            fit = _Fit(q0, np.diag(sd0 ** 2), {})
+        self.last_trusted = fit is not None and fit.tight
         if self._mass is None or fit is None or len(pts) < self._min_points():
             self.last_source = "memory"
             return self.memory.predict(f), UNKNOWN
         self.last_source = "physical"
-        q = fit.q
-        lz = np.log(self._shape(q, np.array([f, near])))
-        ln_g = math.log(pts[near]) + lz[0] - lz[1]
-        ln_g += self._trend(q, f, near)
+        ln_g = self._ln_predict(fit.q, f, near)
         u = self._uncertainty(fit, f, near)
+        if fit.tight and self._weak is not None:   # where the points alone say otherwise
+            u = max(u, abs(ln_g - self._ln_predict(self._weak.q, f, near)))
         if distance_oct > 1.0 and self.platform is None:   # no prior: nothing holds the form
             u = max(u, UNKNOWN)
         return math.exp(ln_g), min(u, UNKNOWN)
+
+    def _ln_predict(self, q: np.ndarray, f: float, near: float) -> float:
+        """ln of the V per m/s² predicted at ``f`` with parameters ``q``: the point at ``near``
+        times the form's ratio, and the residual's trend."""
+        lz = np.log(self._shape(q, np.array([f, near])))
+        return math.log(self.memory.points[near]) + lz[0] - lz[1] + self._trend(q, f, near)
 
     def _trend(self, q: np.ndarray, f: float, near: float) -> float:
         """The form's residual (ln of measured / form) over the two points nearest ``f``,
@@ -314,6 +393,8 @@ class PlatformGain:
         else:               # pooled: the steps where the mismatch shows most weigh most
             phi = PHI_GAIN * math.sqrt(sum(x * x for x, _ in recent)
                                        / sum(d * d for _, d in recent))
+            if len(recent) < PHI_N:       # one small miss is no evidence of a small mismatch
+                phi = max(phi, 1.0)
         phi = min(PHI_MAX, max(PHI_MIN, phi))
         u = COVERAGE * math.sqrt(var_fit + (phi * sdl) ** 2)
         recent = [abs(e) for fe, e in self.errors[-2:] if abs(math.log2(f / fe)) <= 1.0]
@@ -335,15 +416,17 @@ class PlatformGain:
         z = np.abs(q[1] - q[2] / w ** 2 - 1j * q[3] / w + q[4] * self._mapp(f, q[5]))
         return np.maximum(z, 1e-9) * math.exp(q[0])
 
-    def _fitted_to(self, points: dict[float, float], toward_hz: float | None = None) -> _Fit:
+    def _fitted_to(self, points: dict[float, float], toward_hz: float | None = None,
+                   tight: bool = False, remember: bool = True) -> _Fit:
         """Least squares on ln |V/a| over ``points`` (each SIGMA_POINT, weighted toward
-        ``toward_hz``) and the prior; the covariance from the Jacobian."""
+        ``toward_hz``) and the prior (``tight``: the calibration held to its stated
+        uncertainty, else weakly); the covariance from the Jacobian."""
         fs = np.array(sorted(points))
         lg = np.log([points[f] for f in fs])
         w = (np.ones_like(fs) if toward_hz is None else
              np.exp(-0.5 * (np.log2(fs / toward_hz) / LOCAL_OCTAVES) ** 2) + 1e-3)
         sw = np.sqrt(w) / SIGMA_POINT
-        q0, sd0 = self._prior_q, self._prior_sd
+        q0, sd0 = self._priors[tight]
         held = np.isfinite(sd0)
 
         def residual(q: np.ndarray) -> np.ndarray:
@@ -356,8 +439,9 @@ class PlatformGain:
             q[0] = float(np.mean(lg - np.log(self._shape(q, fs))))
             return q
 
-        if self._last_q is not None:
-            starts = [np.clip(self._last_q, _LOW, _HIGH)]
+        last = self._last_q.get(tight)
+        if last is not None:
+            starts = [np.clip(last, _LOW, _HIGH)]
         elif self.platform is not None:
             starts = [q0.copy()]
         else:
@@ -367,7 +451,9 @@ class PlatformGain:
             sol = least_squares(residual, s0, bounds=(_LOW, _HIGH), x_scale=_SCALE, xtol=1e-6, ftol=1e-6)
             if best is None or sol.cost < best.cost:
                 best = sol
-        q = self._last_q = best.x
+        q = best.x
+        if remember:
+            self._last_q[tight] = q
         jac = best.jac
         cov = np.linalg.pinv(jac.T @ jac)
-        return _Fit(q, cov, points)
+        return _Fit(q, cov, points, tight, 2.0 * float(best.cost))

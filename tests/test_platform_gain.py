@@ -156,3 +156,87 @@ def test_the_predictor_never_reads_the_rig_truth():
     text = pathlib.Path(pg_module.__file__).read_text()
     for word in ("sim_hardware", "sim_truth", "truth", "h5py"):
         assert word not in text, word
+
+
+# ---------------------------------------------------------------- the calibration's own claim
+def probed(model_mass, subject: str, prior) -> tuple[PlatformGain, "bench.TruePlant"]:
+    """A predictor fed as the step runner feeds it before the first step: the loop check's point
+    at 20 Hz (0.5 V peak), then the first step's probe at 2 Hz at a quarter of the level."""
+    plant = bench.TruePlant(subject)
+    pg = one_point(model_mass, subject, prior, f0=20.0)
+    wait(pg)
+    g, u = pg.predict(2.0)
+    v = 0.25 * 2.942 * g
+    pg.remember_probe(2.0, v, plant.feet_at(2.0, v), 0.002, predicted=g)
+    pg.start_fit(2.5)
+    wait(pg)
+    return pg, plant
+
+
+def test_a_right_calibration_claiming_1_percent_is_trusted_and_lands_the_steps_after_the_mode(
+        model_mass):
+    """The simulated rig's calibration claims 1 % and is right: the loop check and the probe
+    agree with it, so it is held to 1 % (not 10 %): u at 2.5 Hz (the loaded platform's mode)
+    is well below the weak prior's and still covers the miss; over the sweep 3.5, 4 and 5 Hz
+    land (they did not with the calibration held to 10 %), >= 35/37 in all, none over."""
+    pg, plant = probed(model_mass, "us-50th-male", RIGHT)
+    assert pg.trusting
+    g, u = pg.predict(2.5)
+    assert pg.last_trusted
+    weak, _ = probed(model_mass, "us-50th-male", bench.platform_prior(bench.RigParams(), rel=0.1))
+    assert not weak.trusting
+    u_weak = weak.predict(2.5)[1]
+    assert u < 0.7 * u_weak, (u, u_weak)
+    assert abs(g / (plant.drive_for(2.5, 2.942) / 2.942) - 1) <= u
+    rows, fit_ms = bench.run_case("us-50th-male", RIGHT)
+    s = bench.summarise("", rows, fit_ms, TOL, show=False)
+    landed = {r[0] for r in rows if bench.outcome(r[1], r[2], r[3], TOL)[1]
+              and abs(bench.outcome(r[1], r[2], r[3], TOL)[0] - 1) <= bench.LAND_FRACTION * TOL}
+    assert {3.5, 4.0, 5.0} <= landed, sorted(landed)
+    assert s["lands"] * len(rows) >= 35 and s["over"] == 0 and s["dishonest"] == 0
+    held_weakly = bench.run_case("us-50th-male", bench.platform_prior(bench.RigParams(), rel=0.1))
+    assert s["lands"] > bench.summarise("", *held_weakly, TOL, show=False)["lands"]
+
+
+@pytest.mark.parametrize("subject", ["us-50th-male", "in-50th-male", "heavy"])
+def test_a_calibration_20_percent_off_claiming_1_percent_is_caught_and_never_overshoots(
+        model_mass, subject):
+    """The calibration 20 % off while claiming 1 % (the dangerous one): the loop check's point
+    alone disagrees with it (it is then held weakly for good), and no step's first drive
+    passes target x (1 + tolerance)."""
+    subject = dict(bench.rig_subjects())["heavy x1.3 (97 kg)"] if subject == "heavy" else subject
+    pg = one_point(model_mass, subject, OFF, f0=20.0)
+    wait(pg)
+    assert OFF.relative_uncertainty == 0.01 and not pg.trusting, pg.chi2
+    s = bench.summarise("", *bench.run_case(subject, OFF), TOL, show=False)
+    assert s["over"] == 0
+
+
+@pytest.mark.parametrize("off", [(1.0, 1.2, 1.0, 1.0), (1.0, 1.0, 1.0, 0.8)], ids=["k+20", "s-20"])
+def test_a_far_point_does_not_vouch_for_what_it_cannot_see(model_mass, off):
+    """One parameter 20 % off, claiming 1 %, which the loop check's 20 Hz point hardly sees
+    (the stiffness: k/ω² is 2 kg of 67 there) or which the subject's mass there absorbs (the
+    force per volt): the 2 Hz prediction from that point alone does not lean on it (u beyond
+    approach_uncertainty: the step runner probes 2 Hz first), and no step of the predicted
+    subject or of the heavy one overshoots. (in-50th-male with k 20 % off does once, at the
+    same step as with the calibration held weakly: see the module doc.)"""
+    prior = bench.platform_prior(bench.RigParams(), off)
+    pg = one_point(model_mass, "us-50th-male", prior, f0=20.0)
+    wait(pg)
+    g, u = pg.predict(2.0)
+    assert not pg.last_trusted and u > bench.OPT.approach_uncertainty, u
+    for subject in ("us-50th-male", dict(bench.rig_subjects())["heavy x1.3 (97 kg)"]):
+        s = bench.summarise("", *bench.run_case(subject, prior), TOL, show=False)
+        assert s["over"] == 0, subject
+
+
+def test_one_small_miss_does_not_make_the_shape_trusted(model_mass):
+    """us-50th-male-table-3.4 (the model's form with other parameters) is missed by only
+    0.1 % at 2.5 Hz, like the predicted subject, and by +3 % at 3 Hz: after one small miss
+    nearby u still covers that (the model's local shape mismatch is not yet ruled out), so
+    the 3 Hz step does not pass the tolerance."""
+    rows, fit_ms = bench.run_case("us-50th-male-table-3.4", RIGHT)
+    r = [x for x in rows if x[0] == 3.0][0]
+    assert r[1] / r[2] - 1 > 0.02                      # the miss is there ...
+    assert bench.outcome(r[1], r[2], r[3], TOL)[0] <= 1 + TOL   # ... and u covers it
+    assert bench.summarise("", rows, fit_ms, TOL, show=False)["over"] == 0
