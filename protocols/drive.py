@@ -128,15 +128,17 @@ class Drive:
         return self.samples / self.fs
 
     # ------------------------------------------------------------------ blocks
-    def tick(self) -> tuple[Block, ExciterStatus]:
-        """Read one block, record it, meter it, check the plan's bounds, poll the controller
-        (heartbeat), check safety.
+    def tick(self, n_samples: int | None = None) -> tuple[Block, ExciterStatus]:
+        """Read one block (``n_samples``, at most ``block_s``: a wait that ends within a block
+        reads only up to its end, so the next command is not a block late), record it, meter
+        it, check the plan's bounds, poll the controller (heartbeat), check safety.
         Raises OperatorAbort when a stop was requested, SafetyFault / DaqError on a fault."""
         if self.stop.is_set():
             raise OperatorAbort(self.stop.reason)
+        n = self.n_block if n_samples is None else max(1, min(self.n_block, int(n_samples)))
         # 1 s without any frame is a lost stream: wall time on hardware, rig time on the
         # simulated rig (the rig's time policy, daq.timing)
-        blk = self.acq.read_block(self.n_block, timeout_s=1.0)
+        blk = self.acq.read_block(n, timeout_s=1.0)
         self.samples = blk.first_sample + len(blk.feet_m_s2)
         on = self.output_is_on
         self.emitter.emit(R.RawBlock(blk.first_sample, self.fs, np.asarray(blk.feet_m_s2, float),
@@ -161,10 +163,10 @@ class Drive:
     def run_for(self, seconds: float, phase: Phase) -> None:
         """Tick for ``seconds`` of rig time in ``phase``."""
         self.set_phase(phase)
-        start = self.samples
+        end = self.samples + self._count(seconds)
         while True:
-            self.tick()
-            if (self.samples - start) / self.fs >= seconds - 0.5 / self.fs:
+            self.tick(end - self.samples)
+            if self.samples >= end:
                 return
 
     def collect(self, seconds: float, phase: Phase) -> tuple[np.ndarray, np.ndarray, int]:
@@ -175,20 +177,36 @@ class Drive:
         feet: list[np.ndarray] = []
         head: list[np.ndarray] = []
         first = -1
+        end = start + self._count(seconds)
         while True:
-            blk, _st = self.tick()
+            blk, _st = self.tick(end - self.samples)
             first = blk.first_sample if first < 0 else first
             feet.append(blk.feet_m_s2)
             head.append(blk.head_m_s2)
-            if (self.samples - start) / self.fs >= seconds - 0.5 / self.fs:
+            if self.samples >= end:
                 return np.concatenate(feet), np.concatenate(head), first
 
-    def wait_until(self, done: Callable[[ExciterStatus], bool], phase: Phase, max_s: float) -> None:
-        """Tick until ``done(status)``; a SafetyFault (kind ``timeout``) after ``max_s`` s."""
+    def _count(self, seconds: float) -> int:
+        """``seconds`` of rig time as a whole number of samples (at least one)."""
+        return max(1, int(round(seconds * self.fs)))
+
+    def wait_until(self, done: Callable[[ExciterStatus], bool], phase: Phase, max_s: float,
+                   expected_at: int | None = None) -> None:
+        """Tick until ``done(status)``; a SafetyFault (kind ``timeout``) after ``max_s`` s.
+        ``expected_at``: the rig sample (``front`` count) by which it is expected (a ramp's
+        end): the block read just before it ends there, and after it blocks of
+        ``poll_after_s`` are read, so the controller is polled then rather than up to a whole
+        block later (on the simulated rig the waits for a ramp's end cost 0.05 s on average,
+        5 s of motion over the standard sweep's 94 ramps, before this)."""
         self.set_phase(phase)
         start = self.samples
+        late = max(1, int(round(self.opt.poll_after_s * self.fs)))
         while True:
-            _blk, st = self.tick()
+            n = None
+            if expected_at is not None:
+                left = expected_at - self.front()
+                n = left if left > 0 else late
+            _blk, st = self.tick(n)
             if done(st):
                 return
             elapsed = (self.samples - start) / self.fs
@@ -213,7 +231,7 @@ class Drive:
         samples read were acquired after the command just sent."""
         target = self.front()
         while self.samples < target:
-            self.tick()
+            self.tick(target - self.samples)      # up to 'now', not a part block beyond it
 
     def tail_block(self, drive_known_off: bool = True) -> float | None:
         """After a fault: read one short block (no checks, no heartbeat), record it; its feet
@@ -269,7 +287,16 @@ class Drive:
         self.ex.set_amplitude(v)
         self.high_v_peak = max(self.high_v_peak, v)     # until the ramp has ended
         self.drive = v
-        self.wait_until(lambda st: not st.ramping, phase, ramp_s + self.opt.ramp_timeout_s)
+        # the ramp ends ramp_s after the rig's 'now' as the command went (at the earliest:
+        # the rig may be ahead of what the acquisition has received). Polled for at once only
+        # where a wait (a settle, a fit) follows, not a next command: after a frequency change
+        # the old steady state rings on (e.g. ~27 Hz, damping ratio ~0.06, 0.1 s decay, on
+        # the simulated rig), and a raise's slow last part sent at once after its first part
+        # let it add to the level: +6.3 % at 25 -> 28 Hz, against +2.6 % with the whole-block
+        # polls (which leave the ring up to a block to decay between the two)
+        expected = self.front() + int(math.ceil(ramp_s * self.fs)) if catch_up else None
+        self.wait_until(lambda st: not st.ramping, phase, ramp_s + self.opt.ramp_timeout_s,
+                        expected_at=expected)
         self.high_v_peak = v
         if catch_up:
             self.catch_up()

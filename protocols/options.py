@@ -31,6 +31,7 @@ class EngineOptions:
     fit_max_windows: int = 3           # windows agreeing within this, at most this many
     fit_wait_wall_s: float = 0.3       # wait this long (wall) for a running gain fit, at most
     ramp_timeout_s: float = 2.0        # a ramp may take this much longer than slew predicts
+    poll_after_s: float = 0.02         # past a ramp's predicted end, poll its end this often
     glide_dip: float = 0.1             # a frequency change with the drive on, and a large
                                        # raise, end this fraction below the new drive first
     switch_raise: float = 0.25         # a frequency change followed by a raise of more than
