@@ -1,7 +1,8 @@
 """A small in-process fake rig for engine unit tests (not a simulator of the real rig: that is
 sim_hardware/, used by the integration tests). Rig time advances only as blocks are read, so
 tests are deterministic and fast. Physics: feet = drive / gain(f) (V per m/s² peak), head =
-T(f) * feet, white noise; the drive ramps at the slew; ABOR ramps at 50 V/s.
+T(f) * feet, white noise; the drive ramps at the slew, updated every 10 samples of the stream
+(whatever the sizes of the blocks read); ABOR ramps at 50 V/s.
 
 The fakes conform to ``protocols.interfaces`` (``EngineRig``, ``EngineExciter``,
 ``EngineAcquisition``); the engine has no code written for them."""
@@ -137,10 +138,12 @@ class FakeAcquisition:
         self.phase = 0.0
         self.started = False
         self.ahead_factor = 1.0
+        self._cell = None                # (Hz, m/s² peak, T) of the present 10-sample update
 
     def start(self):
         self.started = True
         self.n = 0
+        self._cell = None
 
     def stop(self):
         self.started = False
@@ -159,16 +162,22 @@ class FakeAcquisition:
         feet = np.empty(n)
         head = np.empty(n)
         sub = 10                                    # the drive is updated every 10 samples
-        for k0 in range(0, n, sub):
-            m = min(sub, n - k0)
-            ex.advance(m / fs)
-            ph = self.phase + 2 * math.pi * ex.freq / fs * np.arange(1, m + 1)
-            self.phase = float(ph[-1])
-            a = ex.actual / rig.gain(ex.freq) if ex.on else 0.0
-            t = rig.t_of(ex.freq)
+        k0 = 0                                      # of the stream (whatever the reads' sizes)
+        while k0 < n:
+            at = (self.n + k0) % sub
+            if at == 0 or self._cell is None:     # a new update: drive and frequency for it
+                ex.advance(sub / fs)
+                self._cell = (ex.freq, ex.actual / rig.gain(ex.freq) if ex.on else 0.0,
+                              rig.t_of(ex.freq), self.phase - 2 * math.pi * ex.freq / fs * at)
+            f, a, t, phase0 = self._cell
+            m = min(sub - at, n - k0)
+            ph = phase0 + 2 * math.pi * f / fs * np.arange(at + 1, at + m + 1)
+            if at + m == sub:
+                self.phase = float(ph[-1])
             feet[k0:k0 + m] = a * np.cos(ph)
             head[k0:k0 + m] = abs(t) * a * np.cos(ph + np.angle(t))
             rig.t += m / fs
+            k0 += m
         feet += rig.rng.normal(0, rig.noise, n)
         head += rig.rng.normal(0, rig.noise, n)
         if rig.head_scale != 1.0:
