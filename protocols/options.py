@@ -24,7 +24,9 @@ class EngineOptions:
                                        # level from below, prediction x (1 - u), and fits first;
                                        # within it, it glides to prediction x (1 + tol) / (1 + u)
     gross_fraction: float = 1.5        # early in the settle, a level beyond this fraction of the
-                                       # tolerance is a miss at once
+                                       # tolerance is a miss at once; ...
+    early_margin: float = 0.1          # ... and one beyond land_fraction + this (x the
+                                       # tolerance) where the early fit's halves agree
     probe_drive_v_peak: float = 0.25   # loop check: drives probe and 2 x probe, V peak
     probe_fit_s: float = 0.5
     fit_agree: float = 0.008           # a fit before an approach's update: two consecutive

@@ -11,7 +11,9 @@ converged steps and the predicting model's apparent mass, with an uncertainty ``
 tolerance (``drive.Drive.move_to``: phase-continuous frequency change, the drive lowered before
 it or raised after it; a large change ramps over at least ``ramp_cycles`` cycles). The level
 check runs *inside* the settle time the step needs anyway: a fit after a short wait catches a
-gross miss (beyond ``gross_fraction`` x the tolerance) at once; the fit over the end of the
+miss at once (beyond the landing window and the move's transient, measured as the drift
+between the halves of that fit: :meth:`StepRunner._early_miss`) and updates it inside the
+settle; the fit over the end of the
 settle decides: within ``land_fraction`` x the tolerance, the measurement starts at once (no
 update). Only a miss costs updates (``level.LevelLoop.update``) and a new settle. A prediction
 that rests on almost nothing (``platform_gain.UNKNOWN``) approaches from below (prediction x
@@ -128,19 +130,19 @@ class StepRunner:
                 updates = 1
         settle_s, early = step.settle_s, True
         while True:
-            a, gross, waited_s = self._settle(step, land, check_early=early, seconds=settle_s,
+            a, early_miss, waited_s = self._settle(step, land, check_early=early, seconds=settle_s,
                                               change=change)
-            if not gross and land.within(a):
+            if not early_miss and land.within(a):
                 break
             if updates >= opt.max_level_updates:
                 raise UnreachableStep(f"level did not converge at {f:g} Hz after {updates} "
                                       f"updates (feet {a:.3g} m/s² peak, target {target:.3g})",
                                       "level_loop")
             self.emitter.event("level", f"level {land.error(a):+.1%} off the target "
-                               f"{'early in' if gross else 'at the end of'} the settle: updating")
+                               f"{'early in' if early_miss else 'at the end of'} the settle: updating")
             # a miss: one update from that fit, then the settle (and its level check) again;
             # after a small update only as long as its own transient needs (_resettle_s). A
-            # gross miss early in the settle that followed the move: a linear plant's transients
+            # miss early in the settle that followed the move: a linear plant's transients
             # add, so the settle needs what the move's still needs (the settle less the part
             # waited) or what the update's own needs, whichever is longer
             before = d.drive
@@ -148,10 +150,10 @@ class StepRunner:
             updates += 1
             change = abs(d.drive - before) / max(d.drive, before, 1e-12)
             after = self._resettle_s(step, d.drive / before - 1.0)
-            if gross and settle_s >= step.settle_s:
+            if early_miss and settle_s >= step.settle_s:
                 settle_s = max(step.settle_s - waited_s, after)
             else:
-                settle_s = step.settle_s if gross else after
+                settle_s = step.settle_s if early_miss else after
             early = settle_s >= step.settle_s
         self.gains.remember(f, d.drive, a)           # landed: fit meanwhile (while measuring)
         later = self.plan[step.index + 1:]
@@ -322,10 +324,11 @@ class StepRunner:
                 seconds: float | None = None, change: float = 0.0) -> tuple[float, bool, float]:
         """Wait ``seconds`` (default ``step.settle_s``) at the current drive, checking the
         level inside it:
-        (feet m/s² peak over the end of the settle, gross miss seen early, s waited). With
+        (feet m/s² peak over the end of the settle, a miss seen early, s waited). With
         ``check_early`` the first ``level_settle`` + ``level_fit`` of it are a level fit (phase
-        LEVEL, outside the abort band's watch); a level beyond ``gross_fraction`` x the
-        tolerance there ends the settle at once (it would only be waited out to be updated)."""
+        LEVEL, outside the abort band's watch); a level there beyond what the step may still
+        land from (:meth:`_early_miss`) ends the settle at once (it would only be waited out
+        to be updated)."""
         d, opt, f = self.drive, self.opt, step.frequency_hz
         fit_s = max(opt.level_fit_cycles / f, opt.level_fit_s)
         parts: list[np.ndarray] = []
@@ -337,20 +340,45 @@ class StepRunner:
             parts.append(feet)
             left -= len(feet) / d.fs
             a = self._fit_end(feet, f, fit_s)
-            # after a large drive change (``change``, relative) the early fit still sees its
-            # transient: near a lightly damped mode up to ~15 % of the change (the simulated
-            # rig at 2.5 Hz: +4 % after a 60 % change that had landed); only beyond that a miss
-            # (never so far that a level beyond it would pass the protocol's abort band
-            # later in the settle: at most half the band, and a miss is updated at once)
-            band = 1.0 - 10.0 ** (-self.level.limits.abort_band_db / 20.0)
-            gross = max(opt.gross_fraction * step.tolerance, min(0.15 * change, 0.5 * band))
-            if math.isfinite(a) and abs(land.error(a)) > gross:
+            if math.isfinite(a) and abs(land.error(a)) > self._early_miss(step, feet, fit_s,
+                                                                          change):
                 return a, True, len(feet) / d.fs
         if left > 0.5 / d.fs:
             feet, _h, _ = d.collect(left, Phase.SETTLE)
             parts.append(feet)
         feet = np.concatenate(parts) if parts else np.zeros(0)
         return self._fit_end(feet, f, min(total, max(fit_s, 0.5 * total))), False, len(feet) / d.fs
+
+    def _early_miss(self, step: Step, feet: np.ndarray, fit_s: float, change: float) -> float:
+        """How far off the target (fraction) the early fit of the settle (``feet``: its samples,
+        the fit over the last ``fit_s``) may be and the step still land: beyond it the miss is
+        updated at once, inside the settle, instead of after it.
+
+        The landing window (``land_fraction`` x the tolerance) plus what the early fit cannot
+        yet tell from the level at the end of the settle, the move's transient still in it,
+        estimated from the drift between the fits over the two halves of the early window
+        (twice it, at least ``early_margin`` x the tolerance for noise and the rig's drift). An
+        estimate, not a bound: a transient much slower than the window may leave more, and then
+        the fit over the end of the settle decides again (a second update), so a wrong early
+        call costs motion, never the level measured. On the simulated rig (in-50th-male on the
+        us-50th-male model, every step of the standard sweep, 2-50 Hz) the early fit and the
+        fit over the end of the settle agreed within 0.13 %. Never more lenient than the fixed
+        allowance: beyond ``gross_fraction`` x the tolerance, or after a large drive change
+        (``change``, relative) beyond 0.15 x the change (a lightly damped mode's ringing, the
+        loaded platform's near 2.5 Hz: +4 % after a 60 % change that had landed) but never
+        beyond half the protocol's abort band (a level left that far off would pass the band
+        later in the settle), a level is a miss at once; that allowance is also the rule where
+        the halves are too short to fit."""
+        opt, f, tol = self.opt, step.frequency_hz, step.tolerance
+        band = 1.0 - 10.0 ** (-self.level.limits.abort_band_db / 20.0)
+        gross = max(opt.gross_fraction * tol, min(0.15 * change, 0.5 * band))
+        half_n = int(round(0.5 * fit_s * self.drive.fs))
+        a1 = self._fit_end(feet[:len(feet) - half_n], f, 0.5 * fit_s)
+        a2 = self._fit_end(feet, f, 0.5 * fit_s)
+        if not (a1 > 0 and a2 > 0 and math.isfinite(a1 + a2)):
+            return gross                  # halves too short to fit: the fixed allowance
+        drift = abs(a2 / a1 - 1.0)
+        return min(gross, opt.land_fraction * tol + max(2.0 * drift, opt.early_margin * tol))
 
     def _fit_end(self, feet: np.ndarray, f: float, seconds: float) -> float:
         """Feet amplitude (m/s² peak) over the last whole cycles of the last ``seconds``."""

@@ -251,3 +251,51 @@ def test_a_large_raise_after_a_frequency_change_is_made_from_a_lowered_drive(tmp
     assert at_switch is not None and 0 < at_switch <= opt.switch_fraction * first.drive_v_peak * (1 + 1e-9)
     assert assert_slew_rule(rig.exciter.log, prot) >= 3
     assert all(abs(s.level_error_fraction) <= 0.01 for s in (first, second))
+
+
+def run_with_a_surprise(tmp_path, options: EngineOptions):
+    """The jump protocol's first seven steps on the fake rig, whose plant needs 1.5 % more
+    drive at 7.5 Hz than the predictor's own form there (a local shape the model misses):
+    (rig, sink, SessionEnded)."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    path = tmp_path / "protocol.toml"
+    path.write_text(textwrap.dedent(PROTOCOL).replace(
+        "values_hz = [5.0, 5.5, 6.0, 6.5, 7.0, 7.5, 8.0, 15.0]",
+        "values_hz = [5.0, 5.5, 6.0, 6.5, 7.0, 7.5]").replace(
+        "[settle]\ncycles = 5\nseconds = 0.5", "[settle]\ncycles = 15\nseconds = 2.0"))
+    prot = load_protocol(path)
+    plan = make_plan(prot)
+    rig = FakeRig(gain=lambda f: plant_gain(f) * (1.015 if abs(f - 7.5) < 1e-9 else 1.0),
+                  t=default_t, noise=0.002)
+    sink = ListSink()
+    st = R.SessionStarted("s1", prot.name, "2026-01-01T00:00:00+00:00", "0", 1000.0, "", "", "",
+                          {}, tuple(s.to_dict() for s in plan))
+    eng = SweepEngine(rig, plan, [sink], protocol=prot, predict=default_t, started=st,
+                      options=options, loading=subject_mass)
+    return rig, sink, eng.run()
+
+
+def test_a_small_miss_is_updated_inside_the_settle_that_follows_the_move(tmp_path):
+    """A miss beyond the landing window but short of a gross one (-1.5 %): the early fit of
+    the settle sees it, and its halves agree (no transient), so it is updated at once, inside
+    the settle the step needs anyway, not after the whole settle; the step still measures
+    within 1 %, and costs less motion than updating after the settle (early_margin so large
+    that only a gross miss is updated early: the behaviour before)."""
+    _rig, sink, end = run_with_a_surprise(tmp_path / "early", EngineOptions())
+    _rig2, sink2, end2 = run_with_a_surprise(tmp_path / "late", EngineOptions(early_margin=10.0))
+    assert end.status == end2.status == "completed", (end.reason, end2.reason)
+    step = [s for s in sink.of(R.StepResult) if s.frequency_hz == 7.5][0]
+    late = [s for s in sink2.of(R.StepResult) if s.frequency_hz == 7.5][0]
+    assert step.level_updates == late.level_updates == 1
+    assert abs(step.level_error_fraction) <= 0.01 and abs(late.level_error_fraction) <= 0.01
+    said = [e.message for e in sink.of(R.Event) if e.kind == "level"]
+    said2 = [e.message for e in sink2.of(R.Event) if e.kind == "level"]
+    assert any("early in the settle" in m for m in said), said
+    assert not any("early in the settle" in m for m in said2), said2
+    # the update inside the settle saves at least half of what the settle had left after the
+    # early fit (the fake has no transients: the rest is the resettle's own fit)
+    settle = step.settle_s
+    early_s = max(3 / 7.5, 0.15) + max(4 / 7.5, 0.2)
+    assert settle == pytest.approx(2.0) and settle - early_s > 1.0
+    assert late.level_control_s - step.level_control_s >= 0.5 * (settle - early_s) - 0.1
+    assert end.exposure.motion_s < end2.exposure.motion_s
