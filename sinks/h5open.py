@@ -37,7 +37,10 @@ def open_h5(path: str | Path) -> h5py.File:
         return h5py.File(p, "r")
     except OSError as exc:
         reason = _first_line(exc)
-        if "already open for write" not in str(exc):
+        # a live writer extending the file: HDF5 may find it shorter than its superblock says
+        # before it looks at the writer's mark (seen following a sweep on a busy host)
+        if "already open for write" not in str(exc) and not (
+                "truncated file" in str(exc) and _marked_open_for_write(p)):
             raise RecordingError(f"{p}: not a readable HDF5 file ({reason})") from None
     _refuse_truncated(p)
     try:
@@ -48,6 +51,15 @@ def open_h5(path: str | Path) -> h5py.File:
 
 def _first_line(exc: BaseException) -> str:
     return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+
+def _marked_open_for_write(p: Path) -> bool:
+    """The superblock (v2/v3) says a writer has the file open (its consistency flags: bit 0
+    open for write, bit 2 SWMR write): a live writer, or one that died."""
+    with open(p, "rb") as fh:
+        head = fh.read(12)
+    return (head[:8] == b"\x89HDF\r\n\x1a\n" and len(head) == 12 and head[8] in (2, 3)
+            and bool(head[11] & 0x5))
 
 
 def _refuse_truncated(p: Path, attempts: int = 5) -> None:

@@ -199,3 +199,44 @@ def test_swmr_read_attempts_are_limited(tmp_path):
             failed += 1
         assert time.monotonic() - t0 < 5.0, frac
     assert failed >= 1                     # the damage was seen, and quickly
+
+
+@pytest.mark.timeout(60, method="thread")
+def test_a_live_writers_file_seen_short_is_opened_once_it_has_grown(tmp_path):
+    """A file its writer still holds (superblock marked open for SWMR writing) may be read at
+    a moment when it is shorter than its superblock says (the writer extending it): HDF5's
+    plain open then says "truncated file" before it looks at the writer's mark; that is no
+    damaged copy, and the reader waits briefly for the file to grow (seen following a sweep
+    on a busy host). A file so marked that stays short is still refused, fast."""
+    import h5py
+
+    from sinks.h5open import open_h5
+    path = tmp_path / "src.h5"
+    proc = _start(path, 4, 0.0, "1")                 # pauses after step 1, the file held
+    lines: list[str] = []
+    _collect(proc, lines)
+    try:
+        _wait_for(lines, "step 1")
+        data = path.read_bytes()                     # as a reader sees it now: marked open
+    finally:
+        proc.stdin.write("\n")
+        proc.stdin.flush()
+        assert proc.wait(timeout=30) == 0
+    assert data[11] & 0x5, "the live file's superblock is marked open for writing"
+    live = tmp_path / "live.h5"
+    live.write_bytes(data[: len(data) - 4096])
+    with pytest.raises(OSError, match="truncated"):
+        h5py.File(live, "r")                         # what HDF5 alone says of it
+    grow = threading.Timer(0.05, lambda: live.write_bytes(data))
+    grow.start()
+    try:
+        with open_h5(live) as f:
+            assert "steps" in f
+    finally:
+        grow.join()
+    short = tmp_path / "short.h5"
+    short.write_bytes(data[: len(data) - 4096])
+    t0 = time.monotonic()
+    with pytest.raises(RecordingError, match="truncated"):
+        open_h5(short)
+    assert time.monotonic() - t0 < 5.0
