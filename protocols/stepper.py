@@ -130,8 +130,9 @@ class StepRunner:
                 updates = 1
         settle_s, early = step.settle_s, True
         while True:
-            a, early_miss, waited_s = self._settle(step, land, check_early=early, seconds=settle_s,
-                                              change=change)
+            began = d.samples
+            a, early_miss, _waited = self._settle(step, land, check_early=early,
+                                                  seconds=settle_s, change=change)
             if not early_miss and land.within(a):
                 break
             if updates >= opt.max_level_updates:
@@ -143,15 +144,16 @@ class StepRunner:
             # a miss: one update from that fit, then the settle (and its level check) again;
             # after a small update only as long as its own transient needs (_resettle_s). A
             # miss early in the settle that followed the move: a linear plant's transients
-            # add, so the settle needs what the move's still needs (the settle less the part
-            # waited) or what the update's own needs, whichever is longer
+            # add, so the settle needs what the move's still needs (the settle less the rig
+            # time since it began, the update's ramp included: the move's transient decays
+            # meanwhile) or what the update's own needs, whichever is longer
             before = d.drive
             self.level.update(land, a)
             updates += 1
             change = abs(d.drive - before) / max(d.drive, before, 1e-12)
             after = self._resettle_s(step, d.drive / before - 1.0)
             if early_miss and settle_s >= step.settle_s:
-                settle_s = max(step.settle_s - waited_s, after)
+                settle_s = max(step.settle_s - (d.samples - began) / d.fs, after)
             else:
                 settle_s = step.settle_s if early_miss else after
             early = settle_s >= step.settle_s
@@ -309,15 +311,18 @@ class StepRunner:
         plant's transient scales with the change: the step's settle lets the transient of a
         whole change decay to 1 % (the model's ``model_fraction``, or the protocol's cycles and
         seconds where longer), so that of a change ``x`` is below 1 % after the fraction
-        ln(100 x) / ln(100) of it. At least the level loop's short settle and one level fit
-        (the fit over its end decides again), at most the step's settle."""
+        ln(100 x) / ln(100) of it. At least one level fit (the fit over its end decides
+        again), after the level loop's short settle where the change is beyond the tolerance (a
+        smaller change's ramp lasts a cycle or two and its ringing is a fraction of it: on the
+        simulated rig the level over the measurement windows stayed within 0.45 % after such
+        updates, in-50th-male), at most the step's settle."""
         opt, f = self.opt, step.frequency_hz
         x = abs(change)
         if x >= 1.0:
             return step.settle_s
         fraction = max(0.0, math.log(100.0 * x) / math.log(100.0)) if x > 0 else 0.0
-        least = (max(opt.level_settle_cycles / f, opt.level_settle_s)
-                 + max(opt.level_fit_cycles / f, opt.level_fit_s))
+        short = max(opt.level_settle_cycles / f, opt.level_settle_s) if x > step.tolerance else 0.0
+        least = short + max(opt.level_fit_cycles / f, opt.level_fit_s)
         return min(step.settle_s, max(least, fraction * step.settle_s))
 
     def _settle(self, step: Step, land: LevelController, check_early: bool,

@@ -299,3 +299,4 @@ def test_a_small_miss_is_updated_inside_the_settle_that_follows_the_move(tmp_pat
     assert settle == pytest.approx(2.0) and settle - early_s > 1.0
     assert late.level_control_s - step.level_control_s >= 0.5 * (settle - early_s) - 0.1
     assert end.exposure.motion_s < end2.exposure.motion_s
+
