@@ -51,6 +51,15 @@ from protocols.safety import SafetyFault, UnreachableStep
 #: ``estimate(feet, head, fs, f, first_sample=...) -> StepEstimate`` (``estimate.estimate_step``)
 Estimator = Callable[..., StepEstimate]
 
+LIMIT_MARGIN = 0.95   # a move's drive keeps its worst-case feet level this far below the limit
+
+
+def _gain_low(g: float, u: float) -> float:
+    """The low end of a predicted V per m/s² peak ``g`` of uncertainty ``u`` (fraction) that the
+    limit check before a move assumes (the highest feet level the move can give): g (1 - u),
+    for u up to 0.5."""
+    return g * (1.0 - min(u, 0.5))
+
 
 @dataclass
 class Move:
@@ -262,6 +271,12 @@ class StepRunner:
         glide = trusted or u <= opt.approach_uncertainty
         top = need * min(1.0, (1.0 + tol) / (1.0 + u))
         v = min(top if glide else need * (1.0 - u), self.max_drive_v_peak)
+        # and never more than the limit check before the move lets through with margin: that
+        # check takes the gain's low end as g (1 - u) (more cautious than the glide's g /
+        # (1 + u)), so a glide with u near 0.5 would be refused (a false fault: in-50th-male
+        # at 3.5 Hz, "platform (feet) acceleration would reach 4 m/s² peak", u 0.5); below it
+        # the step lands low and its level check updates it
+        v = min(v, LIMIT_MARGIN * self.level.limits.platform_m_s2_peak * _gain_low(g, u))
         return Move(step.index, g, u, source, need, v, glide)
 
     def _emit_step(self, step: Step, mv: Move) -> None:
@@ -275,7 +290,7 @@ class StepRunner:
         (SafetyFault); ``measured``: (Hz, measured / predicted |T|) of a step not yet in
         ``results`` (the one ending now)."""
         f = step.frequency_hz
-        self.level.check_new_frequency(f, mv.v, mv.g * (1.0 - min(mv.u, 0.5)),
+        self.level.check_new_frequency(f, mv.v, _gain_low(mv.g, mv.u),
                                        abs(complex(self.predict(f))) * self._head_margin(f, measured))
 
     def _move(self, step: Step, mv: Move) -> None:

@@ -300,3 +300,26 @@ def test_a_small_miss_is_updated_inside_the_settle_that_follows_the_move(tmp_pat
     assert late.level_control_s - step.level_control_s >= 0.5 * (settle - early_s) - 0.1
     assert end.exposure.motion_s < end2.exposure.motion_s
 
+
+def test_a_prediction_as_uncertain_as_the_limit_check_allows_moves_lower_not_refused(
+        tmp_path, monkeypatch):
+    """A prediction of uncertainty u ~ 0.5 (the loaded platform's mode with a subject unlike the
+    model): the glide's drive need x (1 + tol) / (1 + u) would be refused by the limit check
+    before the move, which takes the gain's low end as g (1 - u) ("platform (feet) acceleration
+    would reach 4 m/s² peak ... not moving there": a false fault, seen with in-50th-male at
+    3.5 Hz). The move goes lower instead, within the limit, and the step is updated to its
+    level; the session completes."""
+    real = PlatformGain.predict
+
+    def uncertain_at_7_hz(self, f):
+        g, u = real(self, f)
+        return (g, 0.5) if abs(f - 7.0) < 1e-9 and g is not None else (g, u)
+
+    monkeypatch.setattr(PlatformGain, "predict", uncertain_at_7_hz)
+    _rig, sink, end = run_with_a_surprise(tmp_path, EngineOptions())
+    assert end.status == "completed", end.reason
+    step = [s for s in sink.of(R.StepResult) if s.frequency_hz == 7.0][0]
+    assert step.level_updates >= 1 and abs(step.level_error_fraction) <= 0.01
+    limit = 4.0
+    peak = max(np.max(np.abs(b.feet_m_s2)) for b in sink.of(R.RawBlock))
+    assert peak < limit
