@@ -42,6 +42,7 @@ sys.path.insert(0, str(REPO))
 
 from model import build_model, load_subject, resolve_subject            # noqa: E402
 from protocols.estimate import samples_for_uncertainty                  # noqa: E402
+from protocols.options import EngineOptions                             # noqa: E402
 from protocols.plan import Step, predicted_motion_s, slowest_decay_s   # noqa: E402
 from protocols.spec import load_protocol                                # noqa: E402
 from sinks.reader import read_recording                                 # noqa: E402
@@ -172,6 +173,11 @@ def report(rec, a, wall: float, sim_subject: str, said: str = "") -> None:
         ex = rec.end.exposure
         print(f"subject's exposure of the session: VDV {ex.vdv_m_s175:.2f} m/s^1.75, A(8) "
               f"{ex.a8_m_s2:.3f} m/s², a_w {ex.aw_m_s2_rms:.3f} m/s² rms over {ex.motion_s:.1f} s")
+    ramps = ramp_floor_s(rec, EngineOptions().ramp_cycles)
+    print(f"floor of the ramps under the {EngineOptions().ramp_cycles:g}-cycle slew rule alone "
+          f"(exact predictions, straight glides between the steps' drives, no update): "
+          f"{ramps:.1f} s; with the loop check, probe and final ramp-out as run ({other:.1f} s): "
+          f"motion/(settle+measure) >= {(settled + measured + ramps + other) / max(settled + measured, 1e-9):.3f}")
     # the issue-12 figures in one line (the goals: <= 1.2x, >= 80 %, <= 1 %)
     ratio = motion / max(settled + measured, 1e-9)
     low = st["frequency_hz"] < 5.0
@@ -179,6 +185,28 @@ def report(rec, a, wall: float, sim_subject: str, said: str = "") -> None:
           f"update {landed:.0f} % (goal >= 80 %), level error max {worst_err:.2f} % (goal <= 1 %); "
           f"level control below 5 Hz {float(np.nansum(per_step[low])):.1f} s, from 5 Hz "
           f"{float(np.nansum(per_step[~low])):.1f} s")
+
+
+def ramp_floor_s(rec, cycles: float) -> float:
+    """The least ramp time (s of motion) of a recording's steps under the slew rule alone (a
+    full-scale change of the drive takes at least ``cycles`` cycles: a change by a fraction x of
+    the larger drive takes x ``cycles`` cycles), with every step's drive predicted exactly
+    (the drive its level needed: drive x target / feet) and no update: step 1's ramp in from 0,
+    a straight glide between consecutive steps (a decrease at the old frequency before the
+    change, an increase at the new one after it), a ramp out and in around each rest, and the
+    last ramp out. Block granularity and the loop check are not in it."""
+    st = rec.steps
+    need = st["drive_v_peak"] * st["target_m_s2_peak"] / st["feet_m_s2_peak"]
+    f = st["frequency_hz"]
+    rest = [float(rec.plan[int(i)].get("rest_before_s", 0.0)) for i in st["index"]]
+    total = cycles / f[0]
+    for i in range(1, len(st)):
+        if rest[i] > 0:
+            total += cycles / f[i - 1] + cycles / f[i]
+        else:
+            x = abs(need[i] - need[i - 1]) / max(need[i], need[i - 1])
+            total += x * cycles / (f[i - 1] if need[i] < need[i - 1] else f[i])
+    return float(total + cycles / f[-1])
 
 
 if __name__ == "__main__":
