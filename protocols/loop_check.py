@@ -7,12 +7,25 @@ the first point of the platform's gain (``platform_gain.PlatformGain``). Where t
 frequency is another and the prediction there rests on almost nothing, the gain is probed there
 too (:meth:`LoopCheck._probe_first_step`). :func:`loop_check_allowance_s` is the motion all of
 it may take, for the plan's motion bound (``protocols.bounds``).
+
+The probe's frequency change (from the loop check's, with the drive on) leaves the old steady
+state ringing at the rig's lightly damped modes: at the first step's 2 Hz on the simulated rig
+the loaded platform's mode rings at ~2.37 Hz, decaying at ~1.1 /s (damping ratio ~0.07), at
+first larger than the probe's own level. Windows of a plain sine fit disagree until it has
+decayed (three 2 s windows after a 1.5 s settle: 7.5 s of motion). :func:`fit_with_ring` fits
+that ringing with the level (a sine at the drive frequency, a constant and one exponentially
+decaying sine whose frequency and decay are fitted), so the probe's level is known once two
+fits over a growing window agree (about 2 s), the ringing's frequency and damping with it.
 Units: Hz, m/s² peak, V peak, s of rig time.
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Callable, Sequence
+
+import numpy as np
+from scipy.optimize import least_squares
 
 from protocols.drive import Drive
 from protocols.emitter import Emitter
@@ -23,6 +36,57 @@ from protocols.options import EngineOptions
 from protocols.plan import Step
 from protocols.platform_gain import PlatformGain
 from protocols.safety import LoopCheckResult, SafetyFault, evaluate_loop_check, loop_check_frequency
+
+
+@dataclass(frozen=True)
+class RingFit:
+    """:func:`fit_with_ring` of one window: ``amplitude`` the complex amplitude of the sine at
+    the drive frequency (m/s² peak, phase at the window's first sample), the free ringing's
+    frequency (Hz), decay rate (1/s) and amplitude at the window's start (m/s² peak), and the
+    rms of what neither explains (m/s²)."""
+
+    amplitude: complex
+    ring_hz: float
+    ring_decay_per_s: float
+    ring_m_s2_peak: float
+    residual_rms: float
+
+    @property
+    def ring_damping_ratio(self) -> float:
+        """The ringing mode's damping ratio, decay / (2 pi frequency) (light damping)."""
+        return self.ring_decay_per_s / (2.0 * math.pi * self.ring_hz)
+
+
+def fit_with_ring(x: np.ndarray, fs: float, f: float) -> RingFit:
+    """Least squares of ``x`` (m/s², sampled at ``fs`` Hz, NaN for lost samples) as a sine at
+    ``f`` Hz, a constant and one exponentially decaying sine: the free ringing of a mode that a
+    frequency change excited. Linear in the four amplitudes and the constant; the ringing's
+    frequency (0.25 x ... 12 x f, at most 0.4 fs) and decay (0 ... 50 /s) by a coarse grid, then
+    ``scipy.optimize.least_squares`` (variable projection: the amplitudes solved for each
+    trial). Raises ValueError for fewer than 20 finite samples."""
+    x = np.asarray(x, dtype=float)
+    k = np.flatnonzero(np.isfinite(x))
+    if k.size < 20:
+        raise ValueError(f"{k.size} finite samples are too few for a ringing fit")
+    y, t = x[k], k / fs
+    w = 2.0 * math.pi * f
+    base = np.column_stack([np.cos(w * t), np.sin(w * t), np.ones_like(t)])
+    top_hz = min(12.0 * f, 0.4 * fs)
+
+    def solve(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        fn, decay = p
+        e = np.exp(-decay * t)
+        m = np.column_stack([base, e * np.cos(2 * math.pi * fn * t), e * np.sin(2 * math.pi * fn * t)])
+        c, *_ = np.linalg.lstsq(m, y, rcond=None)
+        return c, y - m @ c
+
+    grid = [(fn, decay) for fn in np.geomspace(0.25 * f, top_hz, 48) for decay in (0.3, 1.0, 3.0, 10.0)]
+    start = min(grid, key=lambda p: float(np.sum(solve(np.array(p))[1] ** 2)))
+    res = least_squares(lambda p: solve(p)[1], np.array(start), bounds=([0.2 * f, 0.0], [top_hz, 50.0]),
+                        x_scale=[f, 1.0])
+    c, r = solve(res.x)
+    return RingFit(complex(c[0], -c[1]), float(res.x[0]), float(res.x[1]), float(math.hypot(c[3], c[4])),
+                   float(np.sqrt(np.mean(r ** 2))))
 
 
 def loop_check_allowance_s(plan: Sequence[Step], first: int, predict: Callable[[float], complex],
@@ -57,6 +121,7 @@ class LoopCheck:
         self.drive, self.level, self.gains, self.emitter = drive, level, gains, emitter
         self.plan, self.first, self.predict, self.opt = tuple(plan), int(first), predict, options
         self.max_drive_v_peak = float(max_drive_v_peak)
+        self._noise_rms = 0.0             # feet rms with the drive off, m/s² (run sets it)
 
     def run(self) -> None:
         """Small drive at one frequency: noise, then two drives; see safety.evaluate_loop_check.
@@ -67,6 +132,8 @@ class LoopCheck:
         d.freq = f
         feet, _h, _ = d.collect(fit_s, Phase.IDLE)
         noise = fit_amplitude(feet, d.fs, f)
+        good = feet[np.isfinite(feet)]
+        self._noise_rms = float(np.std(good)) if good.size else 0.0   # m/s², drive off
         self.level.noise_m_s2_peak = noise
         p1 = min(self.opt.probe_drive_v_peak, 0.1 * self.max_drive_v_peak)
         amps = []
@@ -116,14 +183,53 @@ class LoopCheck:
         v = v_check if low is None else min(v_check, 0.5 * target * low)
         self.level.check_new_frequency(f1, v, low, abs(complex(self.predict(f1))))
         self.drive.move_to(f1, v)
-        a, fit_spread = self.level.fit_settled(f1)
+        a, fit_spread, ring = self._fit_probe(f1)
         self._check_probe_level(a)
         spread = max(fit_spread, 2.0 * self.level.noise_m_s2_peak / max(a, 1e-12))
         self.gains.remember_probe(f1, v, a, spread,
                                   predicted=g if source == "physical" else None)
+        extra = {} if ring is None else {
+            "ring_frequency_hz": ring.ring_hz, "ring_decay_per_s": ring.ring_decay_per_s,
+            "ring_damping_ratio": ring.ring_damping_ratio, "ring_m_s2_peak": ring.ring_m_s2_peak}
         self.emitter.event("loop_check", f"probe at the first step's {f1:g} Hz: {a:.3g} m/s² peak "
                            f"at {v:.3g} V", frequency_hz=f1, drive_v_peak=v, feet_m_s2_peak=a,
-                           uncertainty=spread)
+                           uncertainty=spread, **extra)
+
+    def _fit_probe(self, f: float) -> tuple[float, float, RingFit | None]:
+        """The probe's level at ``f`` Hz right after its frequency change (m/s² peak), the
+        relative spread of its last two fits, and the ringing fitted with it: fits of the level
+        with the ringing (:func:`fit_with_ring`) over the samples since the move, first after
+        ``probe_ring_first_cycles`` cycles (at least ``probe_ring_first_s``), then every cycle
+        (at least ``probe_ring_step_s``) more, until two agree within ``probe_ring_agree`` and
+        what the fit leaves is the sensors' noise (rms at most 1.5 x that of the loop check's
+        drive-off window, plus 0.5 % of the level). Where that does not happen within the time
+        the plain fits take (``LevelLoop.fit_settled``: its settle and ``fit_max_windows``
+        windows), those follow (ringing None). The head's level over the same samples is kept
+        for the level loop's limit checks, as ``fit_settled`` keeps it."""
+        d, opt, lv = self.drive, self.opt, self.level
+        budget = (max(opt.level_settle_cycles / f, opt.level_settle_s)
+                  + max(1, opt.fit_max_windows) * max(opt.level_fit_cycles / f, opt.level_fit_s))
+        first_s = max(opt.probe_ring_first_cycles / f, opt.probe_ring_first_s)
+        step_s = max(1.0 / f, opt.probe_ring_step_s)
+        feet, head, _ = d.collect(first_s, Phase.LEVEL)
+        last: RingFit | None = None
+        while True:
+            fit = fit_with_ring(feet, d.fs, f)
+            a = abs(fit.amplitude)
+            clean = fit.residual_rms <= 1.5 * self._noise_rms + 0.005 * a
+            if last is not None and clean and a > 0:
+                spread = abs(a / abs(last.amplitude) - 1.0)
+                if spread <= opt.probe_ring_agree:
+                    lv.last_feet_m_s2_peak = a
+                    lv.last_head_m_s2_peak = abs(fit_with_ring(head, d.fs, f).amplitude)
+                    return a, spread, fit
+            last = fit
+            if len(feet) / d.fs + step_s > budget + 1e-9:
+                break
+            more_f, more_h, _ = d.collect(step_s, Phase.LEVEL)
+            feet, head = np.concatenate((feet, more_f)), np.concatenate((head, more_h))
+        a, spread = lv.fit_settled(f)
+        return a, spread, None
 
     def _check_probe_level(self, a: float) -> None:
         target = self.plan[self.first].level_m_s2_peak
