@@ -242,13 +242,13 @@ class StepRunner:
         nxt = self.plan[k]
         t = est.transmissibility / max(abs(complex(self.predict(step.frequency_hz))), 1e-12)
         try:
-            mv = self._plan_move(nxt)
+            mv = self._plan_move(nxt, (step.frequency_hz, t))
             self._check_move(nxt, mv, (step.frequency_hz, t))
         except (UnreachableStep, SafetyFault):
             return None
         return nxt, mv
 
-    def _plan_move(self, step: Step) -> Move:
+    def _plan_move(self, step: Step, measured: tuple[float, float] | None = None) -> Move:
         """The drive ``step`` is moved to: predicted (V per m/s² and its uncertainty), glide or
         approach (see the module doc); UnreachableStep where a trusted prediction needs more
         than the drive ceiling."""
@@ -271,12 +271,20 @@ class StepRunner:
         glide = trusted or u <= opt.approach_uncertainty
         top = need * min(1.0, (1.0 + tol) / (1.0 + u))
         v = min(top if glide else need * (1.0 - u), self.max_drive_v_peak)
-        # and never more than the limit check before the move lets through with margin: that
-        # check takes the gain's low end as g (1 - u) (more cautious than the glide's g /
-        # (1 + u)), so a glide with u near 0.5 would be refused (a false fault: in-50th-male
-        # at 3.5 Hz, "platform (feet) acceleration would reach 4 m/s² peak", u 0.5); below it
-        # the step lands low and its level check updates it
-        v = min(v, LIMIT_MARGIN * self.level.limits.platform_m_s2_peak * _gain_low(g, u))
+        # and where the level the step is meant to reach is well within the limits, never more
+        # than the limit check before the move lets through with margin (_check_move,
+        # ``measured`` as there): that check takes the gain's low end as g (1 - u), more
+        # cautious than the glide's g / (1 + u), so a glide with u near 0.5 was refused (a
+        # false fault: in-50th-male at 3.5 Hz, "platform (feet) acceleration would reach
+        # 4 m/s² peak", u 0.5); below it the step lands low and its level check updates it.
+        # A target that itself comes near a limit is left to the check to refuse (a head that
+        # would pass its limit at the target is refused before it moves, not approached)
+        lim = self.level.limits
+        head_per_feet = abs(complex(self.predict(f))) * self._head_margin(f, measured)
+        feet_max = LIMIT_MARGIN * min(lim.platform_m_s2_peak,
+                                      lim.head_m_s2_peak / max(head_per_feet, 1e-12))
+        if target * (1.0 + tol) <= feet_max:
+            v = min(v, feet_max * _gain_low(g, u))
         return Move(step.index, g, u, source, need, v, glide)
 
     def _emit_step(self, step: Step, mv: Move) -> None:
