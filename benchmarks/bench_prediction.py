@@ -31,7 +31,8 @@ normal error of that sd (the simulated rig's own is ~0.02 %).
 Run: python benchmarks/bench_prediction.py [--verbose] [--loop-check rule|first] [--noise 0.001]
 One summary line per case: the share of steps predicted within 0.8 % / 1 %, the share that
 lands under the step runner's policy, the steps that missed by more than u (honesty) and
-those whose first drive passed target x (1 + tolerance), the mean u, the median miss, and
+those whose first drive passed target x (1 + tolerance), the mean u, the median miss, the
+steps predicted with the calibration held to its claim (and the last of them), and
 the fit times (first fit from the loop check's point / median / max, ms; with the load).
 """
 from __future__ import annotations
@@ -172,6 +173,7 @@ def summarise(label, rows, fit_ms, tol, verbose=False, show=True):
                   f"{'  >u' if abs(e) > u else ''}{'  OVER' if level > 1 + tol else ''}")
     a = np.abs(errs)
     n = len(a)
+    held = [r[0] for r in rows if r[4].endswith("*")]
     stats = dict(within08=float(np.mean(a <= 0.008)), within1=float(np.mean(a <= 0.01)),
                  lands=lands / n, dishonest=dishonest, over=over, mean_u=float(np.mean(us)),
                  errors=errs, u=us, first_fit_ms=fit_ms[0], max_fit_ms=max(fit_ms))
@@ -180,8 +182,9 @@ def summarise(label, rows, fit_ms, tol, verbose=False, show=True):
     print(f"{label:46s} within 0.8 %: {np.sum(a <= 0.008)}/{n} ({np.mean(a <= 0.008):4.0%})  "
           f"1 %: {np.mean(a <= 0.01):4.0%}  lands: {lands}/{n} ({lands / n:4.0%})  "
           f"|err|>u: {dishonest}  over tol: {over}  mean u {np.mean(us) * 100:4.1f} %  "
-          f"median |err| {np.median(a) * 100:.2f} %  fit first/median/max {fit_ms[0]:.0f}/"
-          f"{np.median(fit_ms):.0f}/{max(fit_ms):.0f} ms")
+          f"median |err| {np.median(a) * 100:.2f} %  calibration held to its claim: "
+          f"{len(held)} steps{f' (to {max(held):g} Hz)' if held else ''}  "
+          f"fit first/median/max {fit_ms[0]:.0f}/{np.median(fit_ms):.0f}/{max(fit_ms):.0f} ms")
     return stats
 
 

@@ -22,8 +22,11 @@ nodes' anti-alias filter by up to 0.9 % at 50 Hz on the simulated rig, neither i
 only while the points agree with it: each fit also fits all points with that tight prior
 (unweighted), and once its chi-square (points and the prior's pulls) passes the ``AGREE_P``
 quantile for as many degrees of freedom as points, the calibration is taken as at least
-``PRIOR_FLOOR`` (10 %, fitted weakly: the points decide) for good. A calibration 20 % off that
-claims 1 % fails at the loop check's point (20 Hz) already. And a point tests only what it
+``PRIOR_FLOOR`` (10 %, fitted weakly: the points decide) for good; so it is too once a point
+misses what the calibration held to its claim predicted there by more than that prediction's
+u (``_test_claim``: k +20 % claiming 1 % leaves the chi-square at 0.0, μ taking it up, but the
+2 Hz probe misses the 20 Hz point's tight prediction by +55 %, u 41 %). A calibration 20 % off
+in all four that claims 1 % fails at the loop check's point (20 Hz) already. And a point tests only what it
 sees: 20 Hz tests ``s (M + μ M_app)``, hardly ``k`` (``k/ω²`` is 2 kg of 67 there), so a
 prediction more than ``TESTED_OCTAVES`` from every point (the first step's 2 Hz from the loop
 check's 20 Hz) uses the weak fit (u then asks for the first step's probe), and a trusted
@@ -188,6 +191,8 @@ class PlatformGain:
         self._spread: dict[float, tuple[float, float]] = {}   # Hz -> (local-mismatch sd,
         #                                    variance from the fit and the point) predicted there
         self._z: list[tuple[float, float, float]] = []   # (Hz, miss beyond the fit, that sd)
+        self._claimed: dict[float, tuple[float, float]] = {}   # Hz -> (ln V per m/s², u) the
+        #                                    calibration held to its claim predicted there
         self.last_source = "none"               # what the last prediction rested on
         # the calibration is held to its stated uncertainty while the points agree with it
         self.trusting = (platform is not None
@@ -199,14 +204,6 @@ class PlatformGain:
         self._last_q: dict[bool, np.ndarray] = {}
         self._worker: threading.Thread | None = None
         self.chi2 = 0.0                          # of the last test of the calibration
-
-    @property
-    def _prior_q(self) -> np.ndarray:
-        return self._priors[self.trusting][0]
-
-    @property
-    def _prior_sd(self) -> np.ndarray:
-        return self._priors[self.trusting][1]
 
     def _prior(self, floor: float) -> tuple[np.ndarray, np.ndarray]:
         """Prior mean and standard deviation of the parameters (inf: not held), the
@@ -245,6 +242,7 @@ class PlatformGain:
         self.probes.pop(float(frequency_hz), None)       # a converged step replaces a probe
         if self._fit is None and self.platform is not None:   # the first point (the loop check)
             self.start_fit(frequency_hz)
+        self._test_claim(float(frequency_hz), drive_v_peak / feet_m_s2_peak)
         if predicted is not None and predicted > 0:
             actual = drive_v_peak / feet_m_s2_peak
             self._realised(float(frequency_hz), predicted / actual - 1.0)
@@ -272,6 +270,7 @@ class PlatformGain:
             return
         self.memory.remember(frequency_hz, drive_v_peak, feet_m_s2_peak)
         self.probes[float(frequency_hz)] = max(SAME_FREQUENCY, float(uncertainty))
+        self._test_claim(float(frequency_hz), drive_v_peak / feet_m_s2_peak)
         if predicted is not None and predicted > 0:
             self._realised(float(frequency_hz), predicted / (drive_v_peak / feet_m_s2_peak) - 1.0)
 
@@ -301,13 +300,15 @@ class PlatformGain:
 
     def _fit_now(self, points: dict[float, float], toward_hz: float | None = None) -> None:
         weak = self._fitted_to(points, toward_hz, False)
+        fit = weak
         if self.trusting:
-            fit = self._fitted_to(points, toward_hz, True)
+            tight = self._fitted_to(points, toward_hz, True)
             if self._agrees(points):
-                self._fit, self._weak = fit, weak
-                return
+                fit = tight
+        self._weak = weak                   # (predict() may run meanwhile: each is whole)
+        self._fit = fit
+        if not fit.tight:
             self.trusting = False           # for good: the points disagree with it
-        self._fit = self._weak = weak
 
     def _agrees(self, points: dict[float, float]) -> bool:
         """Whether the points agree with the calibration held to its stated uncertainty: the
@@ -344,13 +345,41 @@ class PlatformGain:
             self.last_source = "memory"
             return self.memory.predict(f), UNKNOWN
         self.last_source = "physical"
-        ln_g = self._ln_predict(fit.q, f, near)
-        u = self._uncertainty(fit, f, near)
-        if fit.tight and self._weak is not None:   # where the points alone say otherwise
-            u = max(u, abs(ln_g - self._ln_predict(self._weak.q, f, near)))
+        tight = self._fit
+        if tight is not None and tight.tight and fit is not tight:
+            # what the calibration held to its claim predicts here too: the point to come
+            # tests it (_test_claim), though a prediction this far does not rest on it
+            self._claimed[f] = self._predicted_with(tight, f, near)
+        ln_g, u = self._predicted_with(fit, f, near)
+        if fit.tight:
+            self._claimed[f] = (ln_g, u)
         if distance_oct > 1.0 and self.platform is None:   # no prior: nothing holds the form
             u = max(u, UNKNOWN)
         return math.exp(ln_g), min(u, UNKNOWN)
+
+    def _predicted_with(self, fit: _Fit, f: float, near: float) -> tuple[float, float]:
+        """(ln V per m/s², u) predicted at ``f`` from the point at ``near`` with ``fit``; a fit
+        holding the calibration to its claim: u at least its difference from the weak fit's
+        prediction (where the points alone say otherwise)."""
+        ln_g = self._ln_predict(fit.q, f, near)
+        u = self._uncertainty(fit, f, near)
+        if fit.tight and self._weak is not None:
+            u = max(u, abs(ln_g - self._ln_predict(self._weak.q, f, near)))
+        return ln_g, u
+
+    def _test_claim(self, f: float, actual: float) -> None:
+        """A point measured at ``f`` (V per m/s²) against what the calibration held to its
+        claim predicted there: a miss beyond that prediction's u and the calibration is held
+        weakly from now on (k +20 % claiming 1 %: the 2 Hz probe misses the 20 Hz point's
+        prediction by +55 %, u 41 %, the chi-square of the fit with μ free does not show it)."""
+        claimed = self._claimed.pop(f, None)
+        if claimed is None or not self.trusting:
+            return
+        ln_g, u = claimed
+        if abs(ln_g - math.log(actual)) > u:
+            self.trusting = False
+            if self._weak is not None:
+                self._fit = self._weak
 
     def _ln_predict(self, q: np.ndarray, f: float, near: float) -> float:
         """ln of the V per m/s² predicted at ``f`` with parameters ``q``: the point at ``near``

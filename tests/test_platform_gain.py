@@ -217,14 +217,18 @@ def test_a_far_point_does_not_vouch_for_what_it_cannot_see(model_mass, off):
     """One parameter 20 % off, claiming 1 %, which the loop check's 20 Hz point hardly sees
     (the stiffness: k/ω² is 2 kg of 67 there) or which the subject's mass there absorbs (the
     force per volt): the 2 Hz prediction from that point alone does not lean on it (u beyond
-    approach_uncertainty: the step runner probes 2 Hz first), and no step of the predicted
+    approach_uncertainty: the step runner probes 2 Hz first), the probe then misses what the
+    calibration held to its claim predicted there beyond its u (it is held weakly), and no step of the predicted
     subject or of the heavy one overshoots. (in-50th-male with k 20 % off does once, at the
     same step as with the calibration held weakly: see the module doc.)"""
     prior = bench.platform_prior(bench.RigParams(), off)
     pg = one_point(model_mass, "us-50th-male", prior, f0=20.0)
     wait(pg)
+    assert pg.trusting                      # the 20 Hz point does not show it ...
     g, u = pg.predict(2.0)
     assert not pg.last_trusted and u > bench.OPT.approach_uncertainty, u
+    probed_pg, _ = probed(model_mass, "us-50th-male", prior)
+    assert not probed_pg.trusting           # ... the probe does: held weakly from there
     for subject in ("us-50th-male", dict(bench.rig_subjects())["heavy x1.3 (97 kg)"]):
         s = bench.summarise("", *bench.run_case(subject, prior), TOL, show=False)
         assert s["over"] == 0, subject
