@@ -21,22 +21,25 @@ compression changes the gain by up to ~0.5 % over the drive range, the drive's h
 nodes' anti-alias filter by up to 0.9 % at 50 Hz on the simulated rig, neither in the form),
 only while the points agree with it: each fit also fits all points with that tight prior
 (unweighted), and once its chi-square (points and the prior's pulls) passes the ``AGREE_P``
-quantile for as many degrees of freedom as points, the calibration is taken as at least
-``PRIOR_FLOOR`` (10 %, fitted weakly: the points decide) for good; so it is too once a point
-misses what the calibration held to its claim predicted there by more than that prediction's
-u (``_test_claim``: k +20 % claiming 1 % leaves the chi-square at 0.0, μ taking it up, but the
-2 Hz probe misses the 20 Hz point's tight prediction by +55 %, u 41 %). A calibration 20 % off
-in all four that claims 1 % fails at the loop check's point (20 Hz) already. And a point tests only what it
-sees: 20 Hz tests ``s (M + μ M_app)``, hardly ``k`` (``k/ω²`` is 2 kg of 67 there), so a
-prediction more than ``TESTED_OCTAVES`` from every point (the first step's 2 Hz from the loop
-check's 20 Hz) uses the weak fit (u then asks for the first step's probe), and a trusted
-prediction's ``u`` is at least its difference from the weak fit's (where the points alone say
-otherwise; e.g. the force per volt 20 % off, claiming 1 %, for in-50th-male at 2.5 Hz, +62 %,
-before this gave +16 % on the level). A calibration wrong in one parameter only, which ``μ``
-absorbs at the points so far (offline: M -20 %, k or c off 5-20 %, claiming 1 %, for
-in-50th-male), can still give one step a first drive above the tolerance, as the weak prior
-alone does at the same steps. Without a calibration the form
-needs ``MIN_FREQUENCIES`` points and the :class:`protocols.level.GainMemory` predicts before.
+quantile (0.99) for as many degrees of freedom as points, the calibration is taken as at least
+``PRIOR_FLOOR`` (10 %, fitted weakly: the points decide) for good (the force per volt 20 % off
+claiming 1 % gives in-50th-male 10.2 after the probe: at the 0.999 quantile, 13.8, it passed and
+2.5 Hz got +16 % on the level). So it is too once a point misses what the calibration held to
+its claim predicted there by more than that prediction's u (``_test_claim``: k +20 % claiming
+1 % leaves the chi-square at 0.0, μ taking it up, but the 2 Hz probe misses the 20 Hz point's
+tight prediction by +55 %, u 41 %). A calibration 20 % off in all four that claims 1 % fails at
+the loop check's point (20 Hz) already. And a point tests only what it sees: 20 Hz tests
+``s (M + μ M_app)``, hardly ``k`` (``k/ω²`` is 2 kg of 67 there), so a prediction more than
+``TESTED_OCTAVES`` from every point (the first step's 2 Hz from the loop check's 20 Hz) uses
+the weak fit (its u then asks for the first step's probe; with k +20 % claiming 1 % the tight
+one gave u 41 %, no probe, and 2 Hz +12 % on the level), and a trusted prediction's ``u`` is
+at least its difference from the weak fit's (where the points alone say otherwise). A
+calibration wrong in one parameter only, which ``μ`` absorbs at the points so far (offline:
+M -20 %, k or c off 5-20 %, claiming 1 %, for in-50th-male), can still give one step a first
+drive above the tolerance, as the weak prior alone does at the same steps: a lab's claim must
+be honest, the damping's above all (near the mode ``c/ω`` is most of ``|V/a|``). Without a
+calibration the form needs ``MIN_FREQUENCIES`` points and the
+:class:`protocols.level.GainMemory` predicts before.
 
 **Fit** (in a background thread, :meth:`PlatformGain.start_fit`): least squares on ln |V/a|,
 each point ± ``SIGMA_POINT`` and weighted toward the next step's frequency
@@ -64,20 +67,22 @@ the local sd predicted for them (pooled: a step where the model barely differs l
 not blow it up; a miss whose predicted local sd is below the fit's own sd says nothing of the
 shape and is not counted, e.g. the probe's predicted from the loop check; at least 1 until
 ``PHI_N`` misses are known within an octave: one small miss does not tell the predicted
-subject from us-50th-male-table-3.4, which is missed by +3.2 % at 3 Hz after two small ones).
-And ``u`` is at least ``REALISED``
-x the last miss within an octave grown as it grew over the one before (plus the growth, or
-times the ratio up to 3: a subject's misses run in sequence and grow through the resonance,
-1, 3, 8, 14 % at 5-6.5 Hz for in-subject-mj on the us-50th-male model), at least ``MIN_UNCERTAINTY``; without a calibration ``UNKNOWN`` beyond an
-octave from any point.
+subject from us-50th-male-table-3.4, which is missed by +3.2 % at 3 Hz after two small ones:
+landing the predicted subject's 3 Hz would put that one 1 % over the tolerance). And ``u`` is
+at least ``REALISED`` x the last miss within an octave grown as it grew over the one before
+(plus the growth, or times the ratio up to 3: a subject's misses run in sequence and grow through the resonance,
+1, 3, 8, 14 % at 5-6.5 Hz for in-subject-mj on the us-50th-male model), at least
+``MIN_UNCERTAINTY``; without a calibration ``UNKNOWN`` beyond an octave from any point.
 
 **Offline replay** (``benchmarks/bench_prediction.py``, the calibration claiming 1 % as the
 simulated rig's does) against the simulated rig's plant: no replayed subject with a calibration
 right or 20 % off gets a first drive above target x (1 + tolerance) at any step, with the
 measured levels exact or ± 0.1 %. The predicted subject: 37/37 steps within 0.8 %, 35/37 land
 (33/37 with the calibration held to 10 %); not 2.5 Hz: near the loaded platform's mode
-``|M_tot - k/ω²|`` is 15 of 28 kg, so 1 % in ``k`` alone is ~1.5 % on the ratio to 2 Hz and
-``λ`` (± 0.15, hardly seen by 2 and 20 Hz) more, u ~37 %; nor 3 Hz (one small miss, above).
+``|V/a|`` is 28 kg x s with ``M_tot - k/ω²`` 15 kg of it, so 1 % in ``k`` alone is ~1.5 % on
+the ratio to 2 Hz and ``λ`` (± 0.15, hardly seen by 2 and 20 Hz) more: the covariance alone
+gives u 18 %, the model's shape term not yet learnt there (φ = 1) 16 % sd more, u 37 %; nor
+3 Hz (u 5.6 %: one small miss nearby, above).
 The heavy subject (x 1.3) 34/37. A subject unlike the model (in-50th-male on the us-50th-male
 model) 22/37 within 0.8 % (misses of 2-6 % through its resonance at 6-10 Hz, -10 % at the
 lightly damped arm mode near 28 Hz, which no point below it announces), 13/37 land. Its
