@@ -42,7 +42,7 @@ from protocols.estimate import StepEstimate, fit_amplitude, whole_cycles
 from protocols.exposure import ExposureMeter
 from protocols.interfaces import Phase
 from protocols.level import LevelController, LevelLoop
-from protocols.loop_check import LoopCheck
+from protocols.loop_check import LoopCheck, fit_with_ring
 from protocols.options import EngineOptions
 from protocols.plan import Step
 from protocols.platform_gain import PlatformGain, PlatformPrior
@@ -52,6 +52,7 @@ from protocols.safety import SafetyFault, UnreachableStep
 Estimator = Callable[..., StepEstimate]
 
 LIMIT_MARGIN = 0.95   # a move's drive keeps its worst-case feet level this far below the limit
+SMALL_UPDATE = 2.5    # an update within this x the tolerance: one level fit after it, no settle
 
 
 def _gain_low(g: float, u: float) -> float:
@@ -335,16 +336,18 @@ class StepRunner:
         whole change decay to 1 % (the model's ``model_fraction``, or the protocol's cycles and
         seconds where longer), so that of a change ``x`` is below 1 % after the fraction
         ln(100 x) / ln(100) of it. At least one level fit (the fit over its end decides
-        again), after the level loop's short settle where the change is beyond the tolerance (a
-        smaller change's ramp lasts a cycle or two and its ringing is a fraction of it: on the
-        simulated rig the level over the measurement windows stayed within 0.45 % after such
-        updates, in-50th-male), at most the step's settle."""
+        again), after the level loop's short settle where the change is beyond ``SMALL_UPDATE``
+        x the tolerance (a smaller change's last part ramps over a cycle or two and its ringing
+        is a fraction of it: on the simulated rig the level over the measurement windows stayed
+        within 0.8 %, the landing window's own, after such updates), at most the step's
+        settle."""
         opt, f = self.opt, step.frequency_hz
         x = abs(change)
         if x >= 1.0:
             return step.settle_s
         fraction = max(0.0, math.log(100.0 * x) / math.log(100.0)) if x > 0 else 0.0
-        short = max(opt.level_settle_cycles / f, opt.level_settle_s) if x > step.tolerance else 0.0
+        small = x <= SMALL_UPDATE * step.tolerance
+        short = 0.0 if small else max(opt.level_settle_cycles / f, opt.level_settle_s)
         least = short + max(opt.level_fit_cycles / f, opt.level_fit_s)
         return min(step.settle_s, max(least, fraction * step.settle_s))
 
@@ -368,8 +371,10 @@ class StepRunner:
             parts.append(feet)
             left -= len(feet) / d.fs
             a = self._fit_end(feet, f, fit_s)
-            if math.isfinite(a) and abs(land.error(a)) > self._early_miss(step, feet, fit_s,
-                                                                          change):
+            drift = self._drift(feet, f, fit_s)
+            if drift is not None and drift > opt.ring_drift:
+                a = self._without_ringing(feet, f, a)
+            if math.isfinite(a) and abs(land.error(a)) > self._early_miss(step, drift, change):
                 return a, True, len(feet) / d.fs
         if left > 0.5 / d.fs:
             feet, _h, _ = d.collect(left, Phase.SETTLE)
@@ -377,10 +382,49 @@ class StepRunner:
         feet = np.concatenate(parts) if parts else np.zeros(0)
         return self._fit_end(feet, f, min(total, max(fit_s, 0.5 * total))), False, len(feet) / d.fs
 
-    def _early_miss(self, step: Step, feet: np.ndarray, fit_s: float, change: float) -> float:
-        """How far off the target (fraction) the early fit of the settle (``feet``: its samples,
-        the fit over the last ``fit_s``) may be and the step still land: beyond it the miss is
-        updated at once, inside the settle, instead of after it.
+    def _drift(self, feet: np.ndarray, f: float, fit_s: float) -> float | None:
+        """The relative difference of the level fits over the two halves of the last ``fit_s``
+        of ``feet`` (the settle's early window): what a transient still moves; None where the
+        halves are too short to fit."""
+        half_n = int(round(0.5 * fit_s * self.drive.fs))
+        a1 = self._fit_end(feet[:len(feet) - half_n], f, 0.5 * fit_s)
+        a2 = self._fit_end(feet, f, 0.5 * fit_s)
+        if not (a1 > 0 and a2 > 0 and math.isfinite(a1 + a2)):
+            return None
+        return abs(a2 / a1 - 1.0)
+
+    def _without_ringing(self, feet: np.ndarray, f: float, plain: float) -> float:
+        """The level (m/s² peak) of the settle's early window ``feet`` with the free ringing
+        of a lightly damped mode fitted beside it (``loop_check.fit_with_ring``: the sine at
+        ``f``, a constant, one decaying sine), where the halves of the plain fit (``plain``)
+        drift beyond ``ring_drift``: after a large move near the loaded platform's mode (~2.4-2.6
+        Hz on the simulated rig, decaying at ~1.2 /s) the plain fit over the window's last 4
+        cycles still sees the ringing. Measured (in-50th-male on the us-50th-male model, the
+        early windows of the standard sweep): at 2.5 Hz plain -32.2 %, with the ringing -30.7 %,
+        the level the settle ended at -30.6 %; at 3 Hz -21.3 %, -22.5 %, -22.0 %; so the
+        update from it lands instead of needing a second. Taken only where the ringing fit
+        explains the window (its residual at most half the plain fit's and 2 % of the level),
+        else ``plain``."""
+        fs = self.drive.fs
+        try:
+            ring = fit_with_ring(feet, fs, f)
+        except ValueError:
+            return plain
+        t = np.arange(len(feet)) / fs
+        ok = np.isfinite(feet)
+        m = np.column_stack([np.cos(2 * math.pi * f * t), np.sin(2 * math.pi * f * t),
+                             np.ones_like(t)])[ok]
+        c, *_ = np.linalg.lstsq(m, feet[ok], rcond=None)
+        plain_rms = float(np.sqrt(np.mean((feet[ok] - m @ c) ** 2)))
+        a = abs(ring.amplitude)
+        if a > 0 and ring.residual_rms <= min(0.5 * plain_rms, 0.02 * a):
+            return a
+        return plain
+
+    def _early_miss(self, step: Step, drift: float | None, change: float) -> float:
+        """How far off the target (fraction) the early fit of the settle may be and the step
+        still land (``drift``: :meth:`_drift` of its window): beyond it the miss is updated at
+        once, inside the settle, instead of after it.
 
         The landing window (``land_fraction`` x the tolerance) plus what the early fit cannot
         yet tell from the level at the end of the settle, the move's transient still in it,
@@ -397,15 +441,11 @@ class StepRunner:
         beyond half the protocol's abort band (a level left that far off would pass the band
         later in the settle), a level is a miss at once; that allowance is also the rule where
         the halves are too short to fit."""
-        opt, f, tol = self.opt, step.frequency_hz, step.tolerance
+        opt, tol = self.opt, step.tolerance
         band = 1.0 - 10.0 ** (-self.level.limits.abort_band_db / 20.0)
         gross = max(opt.gross_fraction * tol, min(0.15 * change, 0.5 * band))
-        half_n = int(round(0.5 * fit_s * self.drive.fs))
-        a1 = self._fit_end(feet[:len(feet) - half_n], f, 0.5 * fit_s)
-        a2 = self._fit_end(feet, f, 0.5 * fit_s)
-        if not (a1 > 0 and a2 > 0 and math.isfinite(a1 + a2)):
+        if drift is None:
             return gross                  # halves too short to fit: the fixed allowance
-        drift = abs(a2 / a1 - 1.0)
         return min(gross, opt.land_fraction * tol + max(2.0 * drift, opt.early_margin * tol))
 
     def _fit_end(self, feet: np.ndarray, f: float, seconds: float) -> float:

@@ -323,3 +323,31 @@ def test_a_prediction_as_uncertain_as_the_limit_check_allows_moves_lower_not_ref
     limit = 4.0
     peak = max(np.max(np.abs(b.feet_m_s2)) for b in sink.of(R.RawBlock))
     assert peak < limit
+
+
+def test_the_early_level_near_a_ringing_mode_is_fitted_with_the_ringing():
+    """After a large move near the loaded platform's mode its free ringing (here 2.40 Hz,
+    decaying at 1.2 /s, at first half the level) is still in the settle's early window (3 + 4
+    cycles of 2.5 Hz): the plain fit over the window's last 4 cycles misses the level by more
+    than the landing window, and its halves drift (so the step runner looks again); the level
+    fitted with the ringing beside it is the sine's own within 0.2 %. Without ringing the
+    plain fit is kept (the ringing fit explains nothing more)."""
+    from types import SimpleNamespace
+
+    from protocols.stepper import StepRunner
+    fs, f, level = 1000.0, 2.5, 2.0
+    t = np.arange(int(round(7 / f * fs))) / fs
+    rng = np.random.default_rng(3)
+    sine = level * np.sin(2 * math.pi * f * t + 0.3)
+    ring = 0.5 * level * np.exp(-1.2 * t) * np.sin(2 * math.pi * 2.40 * t + 1.1)
+    feet = sine + ring + 0.005 * level * rng.standard_normal(t.size)
+    runner = SimpleNamespace(drive=SimpleNamespace(fs=fs), opt=EngineOptions())
+    runner._fit_end = lambda x, fr, s: StepRunner._fit_end(runner, x, fr, s)
+    fit_s = 4 / f
+    plain = StepRunner._fit_end(runner, feet, f, fit_s)
+    assert abs(plain / level - 1) > 0.008                         # beyond the landing window
+    assert StepRunner._drift(runner, feet, f, fit_s) > EngineOptions().ring_drift
+    assert StepRunner._without_ringing(runner, feet, f, plain) == pytest.approx(level, rel=2e-3)
+    quiet = sine + 0.005 * level * rng.standard_normal(t.size)
+    plain_q = StepRunner._fit_end(runner, quiet, f, fit_s)
+    assert StepRunner._without_ringing(runner, quiet, f, plain_q) == plain_q
