@@ -27,7 +27,7 @@ class EngineOptions:
                                        # tolerance is a miss at once; ...
     early_margin: float = 0.1          # ... and one beyond land_fraction + this (x the
                                        # tolerance) where the early fit's halves agree
-    ring_drift: float = 0.01           # the early fit's halves differing by more: the level
+    ring_drift: float = 0.003          # the early fit's halves differing by more: the level
                                        # is fitted with the ringing beside it
     probe_drive_v_peak: float = 0.25   # loop check: drives probe and 2 x probe, V peak
     probe_fit_s: float = 0.5

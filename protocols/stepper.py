@@ -402,7 +402,9 @@ class StepRunner:
         cycles still sees the ringing. Measured (in-50th-male on the us-50th-male model, the
         early windows of the standard sweep): at 2.5 Hz plain -32.2 %, with the ringing -30.7 %,
         the level the settle ended at -30.6 %; at 3 Hz -21.3 %, -22.5 %, -22.0 %; so the
-        update from it lands instead of needing a second. Taken only where the ringing fit
+        update from it lands instead of needing a second (us-50th-male at 3 Hz, drift 0.4-0.6
+        %: plain -3.6 %, with the ringing -3.3 %, the update then ended +0.5 % against +0.7 %
+        from the plain fit, the landing window's edge). Taken only where the ringing fit
         explains the window (its residual at most half the plain fit's and 2 % of the level),
         else ``plain``."""
         fs = self.drive.fs
