@@ -4,6 +4,8 @@ has decayed (7.5 s of plain fits at 2 Hz); the ringing's frequency and damping c
 from __future__ import annotations
 
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -71,3 +73,15 @@ def test_the_probe_on_the_simulated_rig_is_short_and_right(tmp_path):
     assert first.frequency_hz == 2.0 and abs(first.level_error_fraction) <= 0.01
     assert (probe["drive_v_peak"] / probe["feet_m_s2_peak"]
             == pytest.approx(first.drive_v_peak / first.feet_m_s2_peak, rel=0.01))
+    # the overshoot measurement (benchmarks/bench_overshoot.py) on this recording: a row per
+    # step, and its worst over each step's way and window is at least the level the step's
+    # window measured (less the band's noise)
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from bench_overshoot import worst_per_step
+    rows = worst_per_step(out.path)
+    steps = out.sink.of(R.StepResult)
+    assert [r[0] for r in rows] == [s.frequency_hz for s in steps]
+    for (_f, worst, t, tol), s in zip(rows, steps):
+        assert math.isfinite(worst) and tol == 0.02
+        assert worst >= s.level_error_fraction - 0.005
+
