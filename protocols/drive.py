@@ -270,8 +270,12 @@ class Drive:
             # ramp stops the level rings past its end by about the slew x the mode's time
             # constant (near the body's resonance on the simulated rig ~4 % of the level after
             # an 8-cycle ramp, whatever its size). So a large raise goes at the slew to
-            # glide_dip below v, and the last part at 1 / final_slew_factor of it (2): the ringing
-            # of the first stays below v, that of the last within the tolerance
+            # glide_dip below v, and the last part at 1 / final_slew_factor of it (3): the ringing
+            # of the first stays below v, that of the last (~4 % / 3) within the tolerance with
+            # what is left of the first's and of a frequency change's (at 1 / 2 the last part's
+            # own ~2 % was the whole tolerance: the feet passed the target by 2.4-4.7 % at
+            # 2-6.5 Hz on the standard sweep, 8 of its 37 steps; at 1 / 3, with switch_raise
+            # 0.15, 1-2 steps passed it, by at most 0.4 %: benchmarks/bench_overshoot.py)
             low = v * (1.0 - self.opt.glide_dip)
             if low > now:
                 self._ramp(low, phase, catch_up=False)

@@ -42,12 +42,15 @@ class EngineOptions:
     poll_after_s: float = 0.02         # past a ramp's predicted end, poll its end this often
     glide_dip: float = 0.1             # a frequency change with the drive on, and a large
                                        # raise, end this fraction below the new drive first
-    switch_raise: float = 0.25         # a frequency change followed by a raise of more than
+    switch_raise: float = 0.15         # a frequency change followed by a raise of more than
     switch_fraction: float = 0.7       # this is made at most at this x the old drive: the old
                                        # steady state rings on after the change (up to +15 %
                                        # at 2.5 -> 3 Hz on the simulated rig, the loaded
-                                       # platform's mode, without it)
-    final_slew_factor: float = 2.0     # the last glide_dip of a raise at 1/this of the slew
+                                       # platform's mode, without it; at 0.25, a +24.7 % raise
+                                       # at 4 -> 4.5 Hz, in-50th-male, passed it by 3.3-6 %)
+    final_slew_factor: float = 3.0     # the last glide_dip of a raise at 1/this of the slew
+                                       # (at 1/2 the ring of its end alone was ~2 %: the
+                                       # feet passed the target by 2.4-4.7 % at 2-6.5 Hz)
     ramp_cycles: float = 8.0           # a full-scale drive change takes at least this many cycles
     uncertainty_check_s: float = 0.5   # re-estimate the dwell's uncertainty this often
     stop_timeout_wall_s: float = 2.0   # emergency stop: give up verifying after this wall time

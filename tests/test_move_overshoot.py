@@ -1,0 +1,57 @@
+"""protocols.drive: the two rules of a move that keep the feet below target x (1 + tolerance)
+while the old steady state rings on (benchmarks/bench_overshoot.py measures the outcome):
+
+* the last ``glide_dip`` of every raise at 1/``final_slew_factor`` (3) of the 8-cycle slew: the
+  ring of a ramp's end scales with its slew (~4 % of the level after an 8-cycle ramp near the
+  body's resonance on the simulated rig), and at 1/2 that of the last part alone (~2 %) was the
+  whole tolerance: the standard sweep passed the target by 2.4-4.7 % at 2-6.5 Hz, 8 of its 37
+  steps; at 1/3 with the next rule, 1-2 steps by at most 0.4 %;
+* a frequency change followed by a raise of more than ``switch_raise`` (15 %) made from at
+  most ``switch_fraction`` (0.7) x the old drive: right after the change the old state rings
+  with about the drive's shortfall at the new frequency, which a 10 % dip does not hold (a
+  +24.7 % raise at 4 -> 4.5 Hz for in-50th-male, made at the full old drive under the former
+  25 %, passed the target by 3.3-6 %).
+
+Against the in-process fake rig (the predictor's own plant, so the move is the predicted one):
+3.5 -> 4 Hz needs 20 % more drive there."""
+from __future__ import annotations
+
+import pytest
+
+from protocols import records as R
+from protocols.engine import EngineOptions
+from test_level_landing import PROTOCOL, plant_gain, run_on_fake
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def test_a_raise_ends_slowly_and_a_20_percent_raise_changes_from_a_lowered_drive(tmp_path):
+    opt = EngineOptions()
+    assert opt.switch_raise <= 0.15
+    assert 1.15 < plant_gain(4.0) / plant_gain(3.5) < 1.25                    # the premise
+    prot, rig, sink, end = run_on_fake(tmp_path, PROTOCOL.replace(
+        "values_hz = [5.0, 5.5, 6.0, 6.5, 7.0, 7.5, 8.0, 15.0]", "values_hz = [3.5, 4.0]"))
+    assert end.status == "completed", end.reason
+    first, second = sink.of(R.StepResult)
+    assert all(abs(s.level_error_fraction) <= 0.01 for s in (first, second))
+    freq, slew, volt, at_switch, raises = 0.0, prot.ramp_rate_v_per_s, 0.0, None, 0
+    for cmd in rig.exciter.log:
+        head, _, arg = cmd.partition(" ")
+        if head == "FREQ":
+            freq = float(arg)
+            if freq == 4.0:
+                at_switch = volt
+        elif head == "VOLT:SLEW":
+            slew = float(arg)
+        elif head == "VOLT":
+            v = float(arg)
+            # a raise's last part (ending at a step's drive): at most 1/3 of the 8-cycle slew
+            for s in (first, second):
+                if v > volt and v == pytest.approx(s.drive_v_peak, rel=1e-9) and freq == s.frequency_hz:
+                    slow = v * freq / (8.0 * 3.0)                  # 1/3 of the 8-cycle slew
+                    assert slew <= slow * (1 + 1e-6), (cmd, slew, freq)
+                    raises += 1
+            volt = v
+    assert raises >= 2
+    # the change to 4 Hz was made at most at 0.7 x the 3.5 Hz drive (it needs 20 % more)
+    assert at_switch is not None and 0 < at_switch <= opt.switch_fraction * first.drive_v_peak * (1 + 1e-9)
