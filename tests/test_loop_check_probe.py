@@ -54,9 +54,10 @@ def test_fit_with_ring_of_a_clean_sine_is_the_sine_and_lost_samples_are_left_out
 def test_the_probe_on_the_simulated_rig_is_short_and_right(tmp_path):
     """Through the real drivers: the loop check at 5 Hz, then the probe at the first step's
     2 Hz with the drive on; the probe's fit (with the ringing: the loaded platform's mode,
-    2-3 Hz, lightly damped) ends within 4 s of the loop check (its move and the plain fits
-    took 8.7 s), and the gain it measured (V per m/s² peak) is the first step's, as measured
-    over its measurement window at four times the level, within 1 %."""
+    2-3 Hz, lightly damped) ends within 5 s of the loop check (3.3-4.2 s seen, the longer on
+    a busy host; its move and the plain fits took 8.7 s), and the gain it measured (V per
+    m/s² peak) is the first step's, as measured over its measurement window at four times the
+    level, within 1 %."""
     from support.engine_harness import run_in_process, tiny_protocol
 
     path = tiny_protocol(tmp_path, freqs=(2.0, 5.0), rest_after=10)
@@ -68,7 +69,7 @@ def test_the_probe_on_the_simulated_rig_is_short_and_right(tmp_path):
     assert 2.0 < probe["ring_frequency_hz"] < 3.2
     assert 0.02 < probe["ring_damping_ratio"] < 0.2
     assert probe["uncertainty"] <= 0.01
-    assert checks[1].rig_time_s - checks[0].rig_time_s <= 4.0
+    assert checks[1].rig_time_s - checks[0].rig_time_s <= 5.0
     first = out.sink.of(R.StepResult)[0]
     assert first.frequency_hz == 2.0 and abs(first.level_error_fraction) <= 0.01
     assert (probe["drive_v_peak"] / probe["feet_m_s2_peak"]
