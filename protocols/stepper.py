@@ -210,6 +210,10 @@ class StepRunner:
             if nxt is not None and w.complete:        # the next step's own bound: that one
                 exc.step_index = nxt[0].index         # is unreachable, not this one
             raise
+        except R.RecordingFault:
+            # the recording cannot be written: the step is not recorded anywhere else either
+            # (the console would show a completed step the file does not hold)
+            raise
         except BaseException:
             self._record_quietly(step, w, drive_v, updates, control_s, motion_end)
             raise
@@ -224,7 +228,9 @@ class StepRunner:
         """A fault while moving on to the next step: the step is recorded when its window had
         been read to its end (else it is not complete: its samples are in the recording's raw
         data, and no estimate over part of a window is passed off as the step's), never
-        hiding the fault."""
+        hiding the fault. Not after a ``RecordingFault``: the recording holds no step after
+        it, and the step shown as completed on the console would not be in the file (seen on a
+        full disk, tests/test_disk_full.py: 4 steps printed, 3 in the file)."""
         if not w.complete:
             return
         try:

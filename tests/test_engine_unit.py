@@ -283,3 +283,44 @@ def test_fakes_and_daq_conform_to_what_the_engine_needs():
                 assert list(inspect.signature(impl).parameters)[:len(inspect.signature(member).parameters)] \
                     == list(inspect.signature(member).parameters), (cls, name)
     assert {"exciter", "acquisition", "config"} <= set(Rig.__dataclass_fields__)
+
+
+def test_a_recording_that_fails_while_moving_on_records_the_step_nowhere():
+    """The recording fails (a full disk: RecordingFault) while the engine moves on to the next
+    step, before the one just measured is recorded: that step is then in no sink, the console
+    included (it showed a completed step the file did not hold: tests/test_disk_full.py, 4
+    steps printed, 3 in the file), the session ends as a fault with the drive off, and every
+    step before it reached every sink."""
+    from protocols import records as R
+
+    class FullDisk:
+        """Raises once on the first raw block at the third step's frequency (the move on from
+        the second, before the second is recorded), then drops everything (as the HDF5 sink
+        does once its file cannot be written)."""
+
+        def __init__(self, frequency_hz):
+            self.f, self.steps, self.failed = frequency_hz, 0, False
+
+        def handle(self, r):
+            if self.failed:
+                return
+            if isinstance(r, R.StepResult):
+                self.steps += 1
+            elif isinstance(r, R.RawBlock) and r.frequency_hz == self.f:
+                self.failed = True
+                raise R.RecordingFault("cannot write the recording (No space left on device)")
+
+        def close(self):
+            pass
+
+    p = load_protocol("quick")
+    plan = make_plan(p)
+    assert plan[2].rest_before_s == 0          # step 3 follows step 2 at once: a move on
+    rig, disk, shown = FakeRig(), FullDisk(plan[2].frequency_hz), ListSink()
+    st = R.SessionStarted("s1", p.name, "2026-01-01T00:00:00+00:00", "0", 1000.0, "", "", "", {},
+                          tuple(s.to_dict() for s in plan))
+    end = SweepEngine(rig, plan, [disk, shown], protocol=p, predict=default_t, started=st).run()
+    assert disk.failed
+    assert end.status == "aborted" and "RecordingFault" in end.reason, end.reason
+    assert len(shown.of(R.StepResult)) == disk.steps == 1
+    assert not rig.exciter.on and rig.exciter.actual == 0.0
