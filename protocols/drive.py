@@ -119,6 +119,8 @@ class Drive:
         self.high_v_peak = 0.0            # the most the drive may be at: during a ramp (or one
                                           # that a fault interrupted) the larger of its two ends
         self.target = 0.0                 # feet target of the current step, m/s² peak (0: none)
+        self.moved_at_level = 0.0         # the feet target the last move_to went to (0: none,
+                                          # e.g. the loop check's probe), m/s² peak
         self.output_is_on = False
         self.slew = self.ramp_rate        # slew last sent to the controller, V/s
         self.window: MeasureWindow | None = None   # a measurement window still being read
@@ -328,6 +330,7 @@ class Drive:
         """Output on at ``frequency_hz`` from 0 V, then ramp to ``v`` V peak."""
         self.ex.set_frequency(frequency_hz)
         self.freq = frequency_hz
+        self.moved_at_level = self.target
         self.ex.set_amplitude(0.0)
         self.drive = self.high_v_peak = 0.0
         self.ex.output(True)
@@ -347,7 +350,8 @@ class Drive:
         the new step's. Where the new frequency needs more than ``switch_raise`` more drive
         (``need``, V peak: the prediction of what the level needs there, default ``v``) the
         change is made at most at ``switch_fraction`` x the old drive (the old state's ringing,
-        see the code)."""
+        see the code); a change by more than ``jump_ratio`` in frequency from a step's level is made
+        at zero drive."""
         self.set_phase(Phase.RAMP)
         if not self.output_is_on:
             self.output_on(frequency_hz, v)
@@ -363,10 +367,21 @@ class Drive:
         # its uncertainty or from below, rings the same way: +8.5 % at 2.5 -> 3 Hz)
         if dip > 0 and max(v, need or 0.0) > self.drive * (1.0 + self.opt.switch_raise):
             low = min(low, self.drive * self.opt.switch_fraction)
+        # a jump in frequency (beyond jump_ratio either way, not the small steps of a stepped
+        # sweep): the old steady state's displacement rings on at the loaded platform's own
+        # mode whatever the new drive (2 -> 20 Hz: the 18.6 mm of 0.3 g at 2 Hz rang at ~2.4 Hz,
+        # ~4 m/s² peak on the new level: 6-6.9 m/s², the platform limit 4 passed), so the drive
+        # goes to zero first and the new frequency's ramps in from zero
+        # (from a step's level: the loop check's small drive leaves little to ring, and the
+        # first step's probe glides from it)
+        ratio = max(frequency_hz / self.freq, self.freq / frequency_hz) if self.freq > 0 else 1.0
+        if ratio > self.opt.jump_ratio and self.moved_at_level > 0:
+            low = 0.0
         if low < self.drive:
             self.set_drive(low, catch_up=False)
         self.ex.set_frequency(frequency_hz)
         self.freq = frequency_hz
+        self.moved_at_level = self.target
         if v > self.drive:
             self.set_drive(v)
         else:

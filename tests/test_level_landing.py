@@ -233,8 +233,10 @@ def test_first_step_rests_on_a_probe_at_its_own_frequency(tmp_path):
 
 def test_a_large_raise_after_a_frequency_change_is_made_from_a_lowered_drive(tmp_path):
     """2 Hz -> 5 Hz needs twice the drive (the body's resonance loads the platform): the
-    frequency change is made at most at switch_fraction of the old drive (the old steady state
-    rings on at the new frequency), then the drive rises to the new level by the slew rule."""
+    frequency change is made from a lowered drive (the old steady state rings on at the new
+    frequency), here, a jump beyond ``jump_ratio``, from zero (the switch rule alone, at most
+    switch_fraction of the old drive, is tested at 3.5 -> 4 Hz in test_move_overshoot.py),
+    then the drive rises to the new level by the slew rule."""
     opt = EngineOptions()
     prot, rig, sink, end = run_on_fake(tmp_path, PROTOCOL.replace(
         "values_hz = [5.0, 5.5, 6.0, 6.5, 7.0, 7.5, 8.0, 15.0]", "values_hz = [2.0, 5.0]"))
@@ -248,7 +250,7 @@ def test_a_large_raise_after_a_frequency_change_is_made_from_a_lowered_drive(tmp
             volt = float(arg)
         elif head == "FREQ" and float(arg) == 5.0:
             at_switch = volt
-    assert at_switch is not None and 0 < at_switch <= opt.switch_fraction * first.drive_v_peak * (1 + 1e-9)
+    assert 5.0 / 2.0 > opt.jump_ratio and at_switch == 0.0
     assert assert_slew_rule(rig.exciter.log, prot) >= 3
     assert all(abs(s.level_error_fraction) <= 0.01 for s in (first, second))
 
@@ -351,3 +353,30 @@ def test_the_early_level_near_a_ringing_mode_is_fitted_with_the_ringing():
     quiet = sine + 0.005 * level * rng.standard_normal(t.size)
     plain_q = StepRunner._fit_end(runner, quiet, f, fit_s)
     assert StepRunner._without_ringing(runner, quiet, f, plain_q) == plain_q
+
+
+def test_a_jump_from_a_low_frequency_with_the_drive_on_keeps_the_platform_limit(tmp_path):
+    """2 -> 20 Hz with the drive on (a plan without the standard protocol's small steps): at 2
+    Hz the platform moves 18.6 mm peak at 0.3 g, and after a phase-continuous change that
+    displacement rings on at the loaded platform's own mode (~2.4 Hz: ~4 m/s² peak) on top of
+    the new 0.3 g: the platform limit (4 m/s² peak) was passed (6.88 m/s², a safety stop).
+    A change by more than ``jump_ratio`` in frequency is made with the drive ramped to zero
+    first (the old state then has nothing left to ring with), and the new frequency's drive
+    ramps in from zero: the session completes, the feet stay far below the limit, and both
+    steps measure within 1 %."""
+    from support.engine_harness import run_in_process, tiny_protocol
+    from sinks.reader import read_recording
+    opt = EngineOptions()
+    assert 20.0 / 2.0 > opt.jump_ratio
+    out = run_in_process(tmp_path, tiny_protocol(tmp_path, freqs=(2.0, 20.0), rest_after=5),
+                         speed=float("inf"))
+    assert out.ended.status == "completed", out.ended.reason
+    steps = out.sink.of(R.StepResult)
+    assert [s.frequency_hz for s in steps] == [2.0, 20.0]
+    assert all(abs(s.level_error_fraction) <= 0.01 for s in steps)
+    rec = read_recording(out.path, load_raw=True)
+    target = steps[0].target_m_s2_peak
+    feet = np.asarray(rec.feet_m_s2, float)
+    # raw samples (noise and harmonics in them): far below the limit, 4 m/s² (6.06 before)
+    assert np.nanmax(np.abs(feet)) <= 0.85 * 4.0
+    assert 1.1 * target < 0.85 * 4.0
