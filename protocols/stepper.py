@@ -10,12 +10,11 @@ converged steps and the predicting model's apparent mass, with an uncertainty ``
 ``approach_uncertainty`` to the highest drive a miss within ``u`` cannot carry past the
 tolerance (``drive.Drive.move_to``: phase-continuous frequency change, the drive lowered before
 it or raised after it; a large change ramps over at least ``ramp_cycles`` cycles). The level
-check runs *inside* the settle time the step needs anyway: a fit after a short wait catches a
-miss at once (beyond the landing window and the move's transient, measured as the drift
-between the halves of that fit: :meth:`StepRunner._early_miss`) and updates it inside the
-settle; the fit over the end of the
-settle decides: within ``land_fraction`` x the tolerance, the measurement starts at once (no
-update). Only a miss costs updates (``level.LevelLoop.update``) and a new settle. A prediction
+check runs *inside* the settle time the step needs anyway (:class:`protocols.settle.Settle`): a
+fit after a short wait catches a miss at once (beyond the landing window and the move's
+transient, measured as the drift between the halves of that fit) and updates it inside the
+settle; the fit over the end of the settle decides: within ``land_fraction`` x the
+tolerance, the measurement starts at once (no update). Only a miss costs updates (``level.LevelLoop.update``) and a new settle. A prediction
 that rests on almost nothing (``platform_gain.UNKNOWN``) approaches from below (prediction x
 (1 - u)) and fits before the settle. Before any change the predicted feet and head levels are
 checked against the limits; a step whose level needs more than the drive ceiling is refused
@@ -38,21 +37,21 @@ import numpy as np
 from protocols import records as R
 from protocols.drive import Drive, MeasureWindow
 from protocols.emitter import Emitter
-from protocols.estimate import StepEstimate, fit_amplitude, whole_cycles
+from protocols.estimate import StepEstimate, whole_cycles
 from protocols.exposure import ExposureMeter
 from protocols.interfaces import Phase
 from protocols.level import LevelController, LevelLoop
-from protocols.loop_check import LoopCheck, fit_with_ring
+from protocols.loop_check import LoopCheck
 from protocols.options import EngineOptions
 from protocols.plan import Step
 from protocols.platform_gain import PlatformGain, PlatformPrior
 from protocols.safety import SafetyFault, UnreachableStep
+from protocols.settle import Settle
 
 #: ``estimate(feet, head, fs, f, first_sample=...) -> StepEstimate`` (``estimate.estimate_step``)
 Estimator = Callable[..., StepEstimate]
 
 LIMIT_MARGIN = 0.95   # a move's drive keeps its worst-case feet level this far below the limit
-SMALL_UPDATE = 2.5    # an update within this x the tolerance: one level fit after it, no settle
 
 
 def _gain_low(g: float, u: float) -> float:
@@ -93,6 +92,7 @@ class StepRunner:
         self.estimate_fn, self.opt = estimate, options
         self.max_drive_v_peak = float(max_drive_v_peak)
         self.gains = PlatformGain(loading, platform=platform)
+        self.settle = Settle(drive, options, level.limits)
         self.results: list[R.StepResult] = []
         self._motion_mark = 0.0           # motion time (s) at the end of the last step's window
         self.may_premove = may_premove    # False: a pause or stop is asked (do not move on)
@@ -141,7 +141,7 @@ class StepRunner:
         settle_s, early = step.settle_s, True
         while True:
             began = d.samples
-            a, early_miss, _waited = self._settle(step, land, check_early=early,
+            a, early_miss, _waited = self.settle.run(step, land, check_early=early,
                                                   seconds=settle_s, change=change)
             if not early_miss and land.within(a):
                 break
@@ -152,7 +152,7 @@ class StepRunner:
             self.emitter.event("level", f"level {land.error(a):+.1%} off the target "
                                f"{'early in' if early_miss else 'at the end of'} the settle: updating")
             # a miss: one update from that fit, then the settle (and its level check) again;
-            # after a small update only as long as its own transient needs (_resettle_s). A
+            # after a small update only as long as its own transient needs (Settle.resettle_s). A
             # miss early in the settle that followed the move: a linear plant's transients
             # add, so the settle needs what the move's still needs (the settle less the rig
             # time since it began, the update's ramp included: the move's transient decays
@@ -161,7 +161,7 @@ class StepRunner:
             self.level.update(land, a)
             updates += 1
             change = abs(d.drive - before) / max(d.drive, before, 1e-12)
-            after = self._resettle_s(step, d.drive / before - 1.0)
+            after = self.settle.resettle_s(step, d.drive / before - 1.0)
             if early_miss and settle_s >= step.settle_s:
                 settle_s = max(step.settle_s - (d.samples - began) / d.fs, after)
             else:
@@ -335,133 +335,6 @@ class StepRunner:
             return 1.0
         _f, ratio = min(done, key=lambda x: abs(math.log(x[0] / f)))
         return max(1.0, ratio)
-
-    def _resettle_s(self, step: Step, change: float) -> float:
-        """The settle after a small level update (relative drive change ``change``), s. A linear
-        plant's transient scales with the change: the step's settle lets the transient of a
-        whole change decay to 1 % (the model's ``model_fraction``, or the protocol's cycles and
-        seconds where longer), so that of a change ``x`` is below 1 % after the fraction
-        ln(100 x) / ln(100) of it. At least one level fit (the fit over its end decides
-        again), after the level loop's short settle where the change is beyond ``SMALL_UPDATE``
-        x the tolerance (a smaller change's last part ramps over a cycle or two and its ringing
-        is a fraction of it: on the simulated rig the level over the measurement windows stayed
-        within 0.8 %, the landing window's own, after such updates), at most the step's
-        settle."""
-        opt, f = self.opt, step.frequency_hz
-        x = abs(change)
-        if x >= 1.0:
-            return step.settle_s
-        fraction = max(0.0, math.log(100.0 * x) / math.log(100.0)) if x > 0 else 0.0
-        small = x <= SMALL_UPDATE * step.tolerance
-        short = 0.0 if small else max(opt.level_settle_cycles / f, opt.level_settle_s)
-        least = short + max(opt.level_fit_cycles / f, opt.level_fit_s)
-        return min(step.settle_s, max(least, fraction * step.settle_s))
-
-    def _settle(self, step: Step, land: LevelController, check_early: bool,
-                seconds: float | None = None, change: float = 0.0) -> tuple[float, bool, float]:
-        """Wait ``seconds`` (default ``step.settle_s``) at the current drive, checking the
-        level inside it:
-        (feet m/s² peak over the end of the settle, a miss seen early, s waited). With
-        ``check_early`` the first ``level_settle`` + ``level_fit`` of it are a level fit (phase
-        LEVEL, outside the abort band's watch); a level there beyond what the step may still
-        land from (:meth:`_early_miss`) ends the settle at once (it would only be waited out
-        to be updated)."""
-        d, opt, f = self.drive, self.opt, step.frequency_hz
-        fit_s = max(opt.level_fit_cycles / f, opt.level_fit_s)
-        parts: list[np.ndarray] = []
-        total = step.settle_s if seconds is None else seconds
-        left = total
-        if check_early:
-            early_s = min(left, max(opt.level_settle_cycles / f, opt.level_settle_s) + fit_s)
-            feet, _h, _ = d.collect(early_s, Phase.LEVEL)
-            parts.append(feet)
-            left -= len(feet) / d.fs
-            a = self._fit_end(feet, f, fit_s)
-            drift = self._drift(feet, f, fit_s)
-            if drift is not None and drift > opt.ring_drift:
-                a = self._without_ringing(feet, f, a)
-            if math.isfinite(a) and abs(land.error(a)) > self._early_miss(step, drift, change):
-                return a, True, len(feet) / d.fs
-        if left > 0.5 / d.fs:
-            feet, _h, _ = d.collect(left, Phase.SETTLE)
-            parts.append(feet)
-        feet = np.concatenate(parts) if parts else np.zeros(0)
-        return self._fit_end(feet, f, min(total, max(fit_s, 0.5 * total))), False, len(feet) / d.fs
-
-    def _drift(self, feet: np.ndarray, f: float, fit_s: float) -> float | None:
-        """The relative difference of the level fits over the two halves of the last ``fit_s``
-        of ``feet`` (the settle's early window): what a transient still moves; None where the
-        halves are too short to fit."""
-        half_n = int(round(0.5 * fit_s * self.drive.fs))
-        a1 = self._fit_end(feet[:len(feet) - half_n], f, 0.5 * fit_s)
-        a2 = self._fit_end(feet, f, 0.5 * fit_s)
-        if not (a1 > 0 and a2 > 0 and math.isfinite(a1 + a2)):
-            return None
-        return abs(a2 / a1 - 1.0)
-
-    def _without_ringing(self, feet: np.ndarray, f: float, plain: float) -> float:
-        """The level (m/s² peak) of the settle's early window ``feet`` with the free ringing
-        of a lightly damped mode fitted beside it (``loop_check.fit_with_ring``: the sine at
-        ``f``, a constant, one decaying sine), where the halves of the plain fit (``plain``)
-        drift beyond ``ring_drift``: after a large move near the loaded platform's mode (~2.4-2.6
-        Hz on the simulated rig, decaying at ~1.2 /s) the plain fit over the window's last 4
-        cycles still sees the ringing. Measured (in-50th-male on the us-50th-male model, the
-        early windows of the standard sweep): at 2.5 Hz plain -32.2 %, with the ringing -30.7 %,
-        the level the settle ended at -30.6 %; at 3 Hz -21.3 %, -22.5 %, -22.0 %; so the
-        update from it lands instead of needing a second (us-50th-male at 3 Hz, drift 0.4-0.6
-        %: plain -3.6 %, with the ringing -3.3 %, the update then ended +0.5 % against +0.7 %
-        from the plain fit, the landing window's edge). Taken only where the ringing fit
-        explains the window (its residual at most half the plain fit's and 2 % of the level),
-        else ``plain``."""
-        fs = self.drive.fs
-        try:
-            ring = fit_with_ring(feet, fs, f)
-        except ValueError:
-            return plain
-        t = np.arange(len(feet)) / fs
-        ok = np.isfinite(feet)
-        m = np.column_stack([np.cos(2 * math.pi * f * t), np.sin(2 * math.pi * f * t),
-                             np.ones_like(t)])[ok]
-        c, *_ = np.linalg.lstsq(m, feet[ok], rcond=None)
-        plain_rms = float(np.sqrt(np.mean((feet[ok] - m @ c) ** 2)))
-        a = abs(ring.amplitude)
-        if a > 0 and ring.residual_rms <= min(0.5 * plain_rms, 0.02 * a):
-            return a
-        return plain
-
-    def _early_miss(self, step: Step, drift: float | None, change: float) -> float:
-        """How far off the target (fraction) the early fit of the settle may be and the step
-        still land (``drift``: :meth:`_drift` of its window): beyond it the miss is updated at
-        once, inside the settle, instead of after it.
-
-        The landing window (``land_fraction`` x the tolerance) plus what the early fit cannot
-        yet tell from the level at the end of the settle, the move's transient still in it,
-        estimated from the drift between the fits over the two halves of the early window
-        (twice it, at least ``early_margin`` x the tolerance for noise and the rig's drift). An
-        estimate, not a bound: a transient much slower than the window may leave more, and then
-        the fit over the end of the settle decides again (a second update), so a wrong early
-        call costs motion, never the level measured. On the simulated rig (in-50th-male on the
-        us-50th-male model, every step of the standard sweep, 2-50 Hz) the early fit and the
-        fit over the end of the settle agreed within 0.13 %. Never more lenient than the fixed
-        allowance: beyond ``gross_fraction`` x the tolerance, or after a large drive change
-        (``change``, relative) beyond 0.15 x the change (a lightly damped mode's ringing, the
-        loaded platform's near 2.5 Hz: +4 % after a 60 % change that had landed) but never
-        beyond half the protocol's abort band (a level left that far off would pass the band
-        later in the settle), a level is a miss at once; that allowance is also the rule where
-        the halves are too short to fit."""
-        opt, tol = self.opt, step.tolerance
-        band = 1.0 - 10.0 ** (-self.level.limits.abort_band_db / 20.0)
-        gross = max(opt.gross_fraction * tol, min(0.15 * change, 0.5 * band))
-        if drift is None:
-            return gross                  # halves too short to fit: the fixed allowance
-        return min(gross, opt.land_fraction * tol + max(2.0 * drift, opt.early_margin * tol))
-
-    def _fit_end(self, feet: np.ndarray, f: float, seconds: float) -> float:
-        """Feet amplitude (m/s² peak) over the last whole cycles of the last ``seconds``."""
-        n = min(len(feet), int(round(seconds * self.drive.fs)))
-        if whole_cycles(n, self.drive.fs, f) == 0:
-            return math.nan
-        return fit_amplitude(feet[len(feet) - n:], self.drive.fs, f)
 
     def _measure(self, step: Step) -> MeasureWindow:
         """The measurement window, read until its end has passed on the rig's clock (the

@@ -336,23 +336,22 @@ def test_the_early_level_near_a_ringing_mode_is_fitted_with_the_ringing():
     plain fit is kept (the ringing fit explains nothing more)."""
     from types import SimpleNamespace
 
-    from protocols.stepper import StepRunner
+    from protocols.settle import Settle
     fs, f, level = 1000.0, 2.5, 2.0
     t = np.arange(int(round(7 / f * fs))) / fs
     rng = np.random.default_rng(3)
     sine = level * np.sin(2 * math.pi * f * t + 0.3)
     ring = 0.5 * level * np.exp(-1.2 * t) * np.sin(2 * math.pi * 2.40 * t + 1.1)
     feet = sine + ring + 0.005 * level * rng.standard_normal(t.size)
-    runner = SimpleNamespace(drive=SimpleNamespace(fs=fs), opt=EngineOptions())
-    runner._fit_end = lambda x, fr, s: StepRunner._fit_end(runner, x, fr, s)
+    settle = Settle(SimpleNamespace(fs=fs), EngineOptions(), None)
     fit_s = 4 / f
-    plain = StepRunner._fit_end(runner, feet, f, fit_s)
+    plain = settle.fit_end(feet, f, fit_s)
     assert abs(plain / level - 1) > 0.008                         # beyond the landing window
-    assert StepRunner._drift(runner, feet, f, fit_s) > EngineOptions().ring_drift
-    assert StepRunner._without_ringing(runner, feet, f, plain) == pytest.approx(level, rel=2e-3)
+    assert settle._drift(feet, f, fit_s) > EngineOptions().ring_drift
+    assert settle._without_ringing(feet, f, plain) == pytest.approx(level, rel=2e-3)
     quiet = sine + 0.005 * level * rng.standard_normal(t.size)
-    plain_q = StepRunner._fit_end(runner, quiet, f, fit_s)
-    assert StepRunner._without_ringing(runner, quiet, f, plain_q) == plain_q
+    plain_q = settle.fit_end(quiet, f, fit_s)
+    assert settle._without_ringing(quiet, f, plain_q) == plain_q
 
 
 def test_a_jump_from_a_low_frequency_with_the_drive_on_keeps_the_platform_limit(tmp_path):

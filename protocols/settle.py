@@ -1,0 +1,157 @@
+"""The settle of a step with its level check inside it (:class:`Settle`), for the step runner
+(``protocols.stepper``): the wait the step needs anyway for its transients, whose first part is a
+level fit that catches a miss at once (updated inside the settle), and whose end decides whether
+the step has landed; and how long the settle after a small level update must be.
+Units: Hz, m/s² peak, s of rig time.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from protocols.drive import Drive
+from protocols.estimate import fit_amplitude, whole_cycles
+from protocols.interfaces import Phase
+from protocols.level import LevelController
+from protocols.loop_check import fit_with_ring
+from protocols.options import EngineOptions
+from protocols.plan import Step
+
+SMALL_UPDATE = 2.5    # an update within this x the tolerance: one level fit after it, no settle
+
+
+class Settle:
+    """The settle of the steps on ``drive`` (its block loop and clock), with the engine's
+    ``options`` and the protocol's ``limits`` (``spec.Limits``: its abort band, dB)."""
+
+    def __init__(self, drive: Drive, options: EngineOptions, limits: Any):
+        self.drive, self.opt, self.limits = drive, options, limits
+
+    def resettle_s(self, step: Step, change: float) -> float:
+        """The settle after a small level update (relative drive change ``change``), s. A linear
+        plant's transient scales with the change: the step's settle lets the transient of a
+        whole change decay to 1 % (the model's ``model_fraction``, or the protocol's cycles and
+        seconds where longer), so that of a change ``x`` is below 1 % after the fraction
+        ln(100 x) / ln(100) of it. At least one level fit (the fit over its end decides
+        again), after the level loop's short settle where the change is beyond ``SMALL_UPDATE``
+        x the tolerance (a smaller change's last part ramps over a cycle or two and its ringing
+        is a fraction of it: on the simulated rig the level over the measurement windows stayed
+        within 0.8 %, the landing window's own, after such updates), at most the step's
+        settle."""
+        opt, f = self.opt, step.frequency_hz
+        x = abs(change)
+        if x >= 1.0:
+            return step.settle_s
+        fraction = max(0.0, math.log(100.0 * x) / math.log(100.0)) if x > 0 else 0.0
+        small = x <= SMALL_UPDATE * step.tolerance
+        short = 0.0 if small else max(opt.level_settle_cycles / f, opt.level_settle_s)
+        least = short + max(opt.level_fit_cycles / f, opt.level_fit_s)
+        return min(step.settle_s, max(least, fraction * step.settle_s))
+
+    def run(self, step: Step, land: LevelController, check_early: bool,
+                seconds: float | None = None, change: float = 0.0) -> tuple[float, bool, float]:
+        """Wait ``seconds`` (default ``step.settle_s``) at the current drive, checking the
+        level inside it:
+        (feet m/s² peak over the end of the settle, a miss seen early, s waited). With
+        ``check_early`` the first ``level_settle`` + ``level_fit`` of it are a level fit (phase
+        LEVEL, outside the abort band's watch); a level there beyond what the step may still
+        land from (:meth:`_early_miss`) ends the settle at once (it would only be waited out
+        to be updated)."""
+        d, opt, f = self.drive, self.opt, step.frequency_hz
+        fit_s = max(opt.level_fit_cycles / f, opt.level_fit_s)
+        parts: list[np.ndarray] = []
+        total = step.settle_s if seconds is None else seconds
+        left = total
+        if check_early:
+            early_s = min(left, max(opt.level_settle_cycles / f, opt.level_settle_s) + fit_s)
+            feet, _h, _ = d.collect(early_s, Phase.LEVEL)
+            parts.append(feet)
+            left -= len(feet) / d.fs
+            a = self.fit_end(feet, f, fit_s)
+            drift = self._drift(feet, f, fit_s)
+            if drift is not None and drift > opt.ring_drift:
+                a = self._without_ringing(feet, f, a)
+            if math.isfinite(a) and abs(land.error(a)) > self._early_miss(step, drift, change):
+                return a, True, len(feet) / d.fs
+        if left > 0.5 / d.fs:
+            feet, _h, _ = d.collect(left, Phase.SETTLE)
+            parts.append(feet)
+        feet = np.concatenate(parts) if parts else np.zeros(0)
+        return self.fit_end(feet, f, min(total, max(fit_s, 0.5 * total))), False, len(feet) / d.fs
+
+    def _drift(self, feet: np.ndarray, f: float, fit_s: float) -> float | None:
+        """The relative difference of the level fits over the two halves of the last ``fit_s``
+        of ``feet`` (the settle's early window): what a transient still moves; None where the
+        halves are too short to fit."""
+        half_n = int(round(0.5 * fit_s * self.drive.fs))
+        a1 = self.fit_end(feet[:len(feet) - half_n], f, 0.5 * fit_s)
+        a2 = self.fit_end(feet, f, 0.5 * fit_s)
+        if not (a1 > 0 and a2 > 0 and math.isfinite(a1 + a2)):
+            return None
+        return abs(a2 / a1 - 1.0)
+
+    def _without_ringing(self, feet: np.ndarray, f: float, plain: float) -> float:
+        """The level (m/s² peak) of the settle's early window ``feet`` with the free ringing
+        of a lightly damped mode fitted beside it (``loop_check.fit_with_ring``: the sine at
+        ``f``, a constant, one decaying sine), where the halves of the plain fit (``plain``)
+        drift beyond ``ring_drift``: after a large move near the loaded platform's mode (~2.4-2.6
+        Hz on the simulated rig, decaying at ~1.2 /s) the plain fit over the window's last 4
+        cycles still sees the ringing. Measured (in-50th-male on the us-50th-male model, the
+        early windows of the standard sweep): at 2.5 Hz plain -32.2 %, with the ringing -30.7 %,
+        the level the settle ended at -30.6 %; at 3 Hz -21.3 %, -22.5 %, -22.0 %; so the
+        update from it lands instead of needing a second (us-50th-male at 3 Hz, drift 0.4-0.6
+        %: plain -3.6 %, with the ringing -3.3 %, the update then ended +0.5 % against +0.7 %
+        from the plain fit, the landing window's edge). Taken only where the ringing fit
+        explains the window (its residual at most half the plain fit's and 2 % of the level),
+        else ``plain``."""
+        fs = self.drive.fs
+        try:
+            ring = fit_with_ring(feet, fs, f)
+        except ValueError:
+            return plain
+        t = np.arange(len(feet)) / fs
+        ok = np.isfinite(feet)
+        m = np.column_stack([np.cos(2 * math.pi * f * t), np.sin(2 * math.pi * f * t),
+                             np.ones_like(t)])[ok]
+        c, *_ = np.linalg.lstsq(m, feet[ok], rcond=None)
+        plain_rms = float(np.sqrt(np.mean((feet[ok] - m @ c) ** 2)))
+        a = abs(ring.amplitude)
+        if a > 0 and ring.residual_rms <= min(0.5 * plain_rms, 0.02 * a):
+            return a
+        return plain
+
+    def _early_miss(self, step: Step, drift: float | None, change: float) -> float:
+        """How far off the target (fraction) the early fit of the settle may be and the step
+        still land (``drift``: :meth:`_drift` of its window): beyond it the miss is updated at
+        once, inside the settle, instead of after it.
+
+        The landing window (``land_fraction`` x the tolerance) plus what the early fit cannot
+        yet tell from the level at the end of the settle, the move's transient still in it,
+        estimated from the drift between the fits over the two halves of the early window
+        (twice it, at least ``early_margin`` x the tolerance for noise and the rig's drift). An
+        estimate, not a bound: a transient much slower than the window may leave more, and then
+        the fit over the end of the settle decides again (a second update), so a wrong early
+        call costs motion, never the level measured. On the simulated rig (in-50th-male on the
+        us-50th-male model, every step of the standard sweep, 2-50 Hz) the early fit and the
+        fit over the end of the settle agreed within 0.13 %. Never more lenient than the fixed
+        allowance: beyond ``gross_fraction`` x the tolerance, or after a large drive change
+        (``change``, relative) beyond 0.15 x the change (a lightly damped mode's ringing, the
+        loaded platform's near 2.5 Hz: +4 % after a 60 % change that had landed) but never
+        beyond half the protocol's abort band (a level left that far off would pass the band
+        later in the settle), a level is a miss at once; that allowance is also the rule where
+        the halves are too short to fit."""
+        opt, tol = self.opt, step.tolerance
+        band = 1.0 - 10.0 ** (-self.limits.abort_band_db / 20.0)
+        gross = max(opt.gross_fraction * tol, min(0.15 * change, 0.5 * band))
+        if drift is None:
+            return gross                  # halves too short to fit: the fixed allowance
+        return min(gross, opt.land_fraction * tol + max(2.0 * drift, opt.early_margin * tol))
+
+    def fit_end(self, feet: np.ndarray, f: float, seconds: float) -> float:
+        """Feet amplitude (m/s² peak) over the last whole cycles of the last ``seconds``."""
+        n = min(len(feet), int(round(seconds * self.drive.fs)))
+        if whole_cycles(n, self.drive.fs, f) == 0:
+            return math.nan
+        return fit_amplitude(feet[len(feet) - n:], self.drive.fs, f)
