@@ -173,11 +173,17 @@ def report(rec, a, wall: float, sim_subject: str, said: str = "") -> None:
         ex = rec.end.exposure
         print(f"subject's exposure of the session: VDV {ex.vdv_m_s175:.2f} m/s^1.75, A(8) "
               f"{ex.a8_m_s2:.3f} m/s², a_w {ex.aw_m_s2_rms:.3f} m/s² rms over {ex.motion_s:.1f} s")
-    ramps = ramp_floor_s(rec, EngineOptions().ramp_cycles)
-    print(f"floor of the ramps under the {EngineOptions().ramp_cycles:g}-cycle slew rule alone "
-          f"(exact predictions, straight glides between the steps' drives, no update): "
-          f"{ramps:.1f} s; with the loop check, probe and final ramp-out as run ({other:.1f} s): "
-          f"motion/(settle+measure) >= {(settled + measured + ramps + other) / max(settled + measured, 1e-9):.3f}")
+    opt = EngineOptions()
+    base = max(settled + measured, 1e-9)
+    ramps = ramp_floor_s(rec, opt.ramp_cycles)
+    moved = ramp_floor_s(rec, opt.ramp_cycles, opt)
+    print(f"floor of the ramps (exact predictions, no update), under the {opt.ramp_cycles:g}-cycle "
+          f"slew rule alone (straight glides between the steps' drives): {ramps:.1f} s; under the "
+          f"engine's move rules as well (the dip before a change, the slow end of a raise, the "
+          f"switch from a lowered drive, that keep the level within the tolerance on the way): "
+          f"{moved:.1f} s; with the loop check, probe and final ramp-out as run ({other:.1f} s): "
+          f"motion/(settle+measure) >= {(base + ramps + other) / base:.3f} and "
+          f">= {(base + moved + other) / base:.3f}")
     # the issue-12 figures in one line (the goals: <= 1.2x, >= 80 %, <= 1 %)
     ratio = motion / max(settled + measured, 1e-9)
     low = st["frequency_hz"] < 5.0
@@ -187,26 +193,50 @@ def report(rec, a, wall: float, sim_subject: str, said: str = "") -> None:
           f"{float(np.nansum(per_step[~low])):.1f} s")
 
 
-def ramp_floor_s(rec, cycles: float) -> float:
-    """The least ramp time (s of motion) of a recording's steps under the slew rule alone (a
-    full-scale change of the drive takes at least ``cycles`` cycles: a change by a fraction x of
-    the larger drive takes x ``cycles`` cycles), with every step's drive predicted exactly
-    (the drive its level needed: drive x target / feet) and no update: step 1's ramp in from 0,
-    a straight glide between consecutive steps (a decrease at the old frequency before the
-    change, an increase at the new one after it), a ramp out and in around each rest, and the
-    last ramp out. Block granularity and the loop check are not in it."""
+def ramp_floor_s(rec, cycles: float, rules: EngineOptions | None = None) -> float:
+    """The least ramp time (s of motion) of a recording's steps with every step's drive
+    predicted exactly (the drive its level needed: drive x target / feet) and no update: step
+    1's ramp in from 0, a move between consecutive steps, a ramp out and in around each rest,
+    and the last ramp out; block granularity and the loop check are not in it. Under the slew
+    rule alone (``rules`` None: a change by a fraction x of the larger drive takes x
+    ``cycles`` cycles; a decrease at the old frequency before the change, an increase at the
+    new one after it), or under the engine's move rules too (``rules``: ``protocols.drive``'s
+    ``move_to`` and ``set_drive``: before a frequency change the drive goes to ``glide_dip``
+    below the new drive, to at most ``switch_fraction`` x the old one where the new needs more
+    than ``switch_raise`` more, a raise's last ``glide_dip`` at 1/``final_slew_factor`` of the
+    slew; a jump beyond ``jump_ratio`` at zero drive)."""
     st = rec.steps
     need = st["drive_v_peak"] * st["target_m_s2_peak"] / st["feet_m_s2_peak"]
     f = st["frequency_hz"]
     rest = [float(rec.plan[int(i)].get("rest_before_s", 0.0)) for i in st["index"]]
-    total = cycles / f[0]
+
+    def ramp(v0: float, v1: float, fr: float, slow: float = 1.0) -> float:
+        top = max(v0, v1)
+        return abs(v1 - v0) * cycles * slow / (top * fr) if top > 0 else 0.0
+
+    def rise(v0: float, v1: float, fr: float) -> float:           # set_drive's raise
+        if rules is None:
+            return ramp(v0, v1, fr)
+        low = v1 * (1.0 - rules.glide_dip)
+        t = ramp(v0, low, fr) if low > v0 else 0.0
+        return t + ramp(max(v0, low), v1, fr, rules.final_slew_factor)
+
+    total = rise(0.0, need[0], f[0])
     for i in range(1, len(st)):
+        v0, v1 = need[i - 1], need[i]
         if rest[i] > 0:
-            total += cycles / f[i - 1] + cycles / f[i]
+            total += ramp(v0, 0.0, f[i - 1]) + rise(0.0, v1, f[i])
+        elif rules is None:
+            total += ramp(v0, v1, f[i - 1] if v1 < v0 else f[i])
         else:
-            x = abs(need[i] - need[i - 1]) / max(need[i], need[i - 1])
-            total += x * cycles / (f[i - 1] if need[i] < need[i - 1] else f[i])
-    return float(total + cycles / f[-1])
+            low = v1 * (1.0 - rules.glide_dip)
+            if v1 > v0 * (1.0 + rules.switch_raise):
+                low = min(low, v0 * rules.switch_fraction)
+            if max(f[i] / f[i - 1], f[i - 1] / f[i]) > rules.jump_ratio:
+                low = 0.0
+            low = min(low, v0)
+            total += ramp(v0, low, f[i - 1]) + (rise(low, v1, f[i]) if v1 > low else 0.0)
+    return float(total + ramp(need[-1], 0.0, f[-1]))
 
 
 if __name__ == "__main__":
