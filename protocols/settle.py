@@ -28,6 +28,7 @@ class Settle:
 
     def __init__(self, drive: Drive, options: EngineOptions, limits: Any):
         self.drive, self.opt, self.limits = drive, options, limits
+        self.ringing = True       # the last early window drifted (a mode still rings) or none
 
     def resettle_s(self, step: Step, change: float) -> float:
         """The settle after a small level update (relative drive change ``change``), s. A linear
@@ -38,14 +39,16 @@ class Settle:
         again), after the level loop's short settle where the change is beyond ``SMALL_UPDATE``
         x the tolerance (a smaller change's last part ramps over a cycle or two and its ringing
         is a fraction of it: on the simulated rig the level over the measurement windows stayed
-        within 0.8 %, the landing window's own, after such updates), at most the step's
-        settle."""
+        within 0.8 %, the landing window's own, after such updates) or where the step's early
+        window drifted (``ringing``: a lightly damped mode still rings, and a fit right after
+        the update sees it: in-50th-male at 2.5 Hz landed within the window and measured
+        +1.21 %), at most the step's settle."""
         opt, f = self.opt, step.frequency_hz
         x = abs(change)
         if x >= 1.0:
             return step.settle_s
         fraction = max(0.0, math.log(100.0 * x) / math.log(100.0)) if x > 0 else 0.0
-        small = x <= SMALL_UPDATE * step.tolerance
+        small = x <= SMALL_UPDATE * step.tolerance and not self.ringing
         short = 0.0 if small else max(opt.level_settle_cycles / f, opt.level_settle_s)
         least = short + max(opt.level_fit_cycles / f, opt.level_fit_s)
         return min(step.settle_s, max(least, fraction * step.settle_s))
@@ -71,6 +74,7 @@ class Settle:
             left -= len(feet) / d.fs
             a = self.fit_end(feet, f, fit_s)
             drift = self._drift(feet, f, fit_s)
+            self.ringing = drift is None or drift > opt.ring_drift
             if drift is not None and drift > opt.ring_drift:
                 a = self._without_ringing(feet, f, a)
             if math.isfinite(a) and abs(land.error(a)) > self._early_miss(step, drift, change):

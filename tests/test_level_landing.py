@@ -379,3 +379,26 @@ def test_a_jump_from_a_low_frequency_with_the_drive_on_keeps_the_platform_limit(
     # raw samples (noise and harmonics in them): far below the limit, 4 m/s² (6.06 before)
     assert np.nanmax(np.abs(feet)) <= 0.85 * 4.0
     assert 1.1 * target < 0.85 * 4.0
+
+
+def test_the_settle_after_a_small_update_keeps_its_short_settle_where_a_mode_rings():
+    """After an update within SMALL_UPDATE x the tolerance one level fit follows without the
+    level loop's short settle, but not where the step's early window drifted (a lightly damped
+    mode still rings: in-50th-male at 2.5 Hz then landed within the window and measured +1.21
+    %), and not before any early window was seen; a larger update keeps it always."""
+    from types import SimpleNamespace
+
+    from protocols.settle import SMALL_UPDATE, Settle
+    opt = EngineOptions()
+    settle = Settle(SimpleNamespace(fs=1000.0), opt, None)
+    step = SimpleNamespace(frequency_hz=10.0, tolerance=0.02, settle_s=1.0)
+    fit = max(opt.level_fit_cycles / 10.0, opt.level_fit_s)
+    short = max(opt.level_settle_cycles / 10.0, opt.level_settle_s)
+    small = 0.5 * SMALL_UPDATE * 0.02
+    assert settle.ringing                                  # nothing seen yet: the cautious one
+    assert settle.resettle_s(step, small) == pytest.approx(short + fit)
+    settle.ringing = False
+    assert settle.resettle_s(step, small) == pytest.approx(fit)
+    assert settle.resettle_s(step, 2 * SMALL_UPDATE * 0.02) >= short + fit - 1e-12
+    settle.ringing = True
+    assert settle.resettle_s(step, small) == pytest.approx(short + fit)
