@@ -340,7 +340,8 @@ class Drive:
 
     def move_to(self, frequency_hz: float, v: float, need: float | None = None) -> None:
         """Go to a new frequency and drive without ever exceeding the predicted level: lower the
-        drive before a frequency change to ``glide_dip`` below the new drive (the change is
+        drive before a frequency change to ``glide_dip`` below the new drive, more at high
+        frequencies (``change_ring_s``: the ramp back lasts that long, see the code; the change is
         sent once the controller reports the ramp down ended), raise it after (sent right
         after the change: the controller takes them in order). The change itself is
         phase-continuous, but the old steady state is not the new one: the lightly damped
@@ -350,13 +351,21 @@ class Drive:
         the new step's. Where the new frequency needs more than ``switch_raise`` more drive
         (``need``, V peak: the prediction of what the level needs there, default ``v``) the
         change is made at most at ``switch_fraction`` x the old drive (the old state's ringing,
-        see the code); a change by more than ``jump_ratio`` in frequency from a step's level is made
-        at zero drive."""
+        see the code); a change by more than ``jump_ratio`` in frequency from a step's level is
+        made at zero drive."""
         self.set_phase(Phase.RAMP)
         if not self.output_is_on:
             self.output_on(frequency_hz, v)
             return
-        dip = self.opt.glide_dip if frequency_hz != self.freq else 0.0
+        # the change rings the modes near the new frequency (the old state is not the new
+        # one): a moderately damped one near 27 Hz (in-50th-male, ~0.1 s decay) rang +6.8-7.2 %
+        # above the target ~0.3 s after 25 -> 28 Hz made at 0.9x the new drive. A change at a
+        # lower drive rings less in proportion, and the 8-cycle ramp back up from it lasts at
+        # least change_ring_s for such a ring to decay: at high frequencies the dip is deeper
+        # (a 30 % dip at 28 Hz costs ~0.1 s of motion), at most change_dip_max
+        ring_dip = min(self.opt.change_dip_max,
+                       self.opt.change_ring_s * frequency_hz / self.opt.ramp_cycles)
+        dip = max(self.opt.glide_dip, ring_dip) if frequency_hz != self.freq else 0.0
         # a large raise after the change: the old steady state (at the target) rings on at the
         # new frequency, whose own level at the old drive is lower and of another phase; near a
         # lightly damped mode (the loaded platform's, ~2.5 Hz on the simulated rig) the sum

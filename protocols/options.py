@@ -48,6 +48,8 @@ class EngineOptions:
                                        # at 2.5 -> 3 Hz on the simulated rig, the loaded
                                        # platform's mode, without it; at 0.25, a +24.7 % raise
                                        # at 4 -> 4.5 Hz, in-50th-male, passed it by 3.3-6 %)
+    change_ring_s: float = 0.08        # before a frequency change the drive dips at least so
+    change_dip_max: float = 0.5        # far that the ramp back takes this long, at most this
     jump_ratio: float = 1.5            # a frequency change by more than this (either way) is
                                        # made with the drive ramped to zero first
     final_slew_factor: float = 3.0     # the last glide_dip of a raise at 1/this of the slew

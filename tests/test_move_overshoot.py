@@ -55,3 +55,28 @@ def test_a_raise_ends_slowly_and_a_20_percent_raise_changes_from_a_lowered_drive
     assert raises >= 2
     # the change to 4 Hz was made at most at 0.7 x the 3.5 Hz drive (it needs 20 % more)
     assert at_switch is not None and 0 < at_switch <= opt.switch_fraction * first.drive_v_peak * (1 + 1e-9)
+
+
+def test_a_change_at_a_high_frequency_is_made_from_a_deeper_dip(tmp_path):
+    """Before a frequency change the drive dips so far that the 8-cycle ramp back lasts at least
+    change_ring_s (a moderately damped mode near the new frequency rings after the change: +6.8-7.2
+    % above the target at 25 -> 28 Hz for in-50th-male with the 10 % dip alone): at 25 Hz that
+    is 25 % below the new drive, not 10 %, and the steps measure within 1 %."""
+    opt = EngineOptions()
+    dip = min(opt.change_dip_max, opt.change_ring_s * 25.0 / opt.ramp_cycles)
+    assert dip > opt.glide_dip + 0.1                                        # the premise
+    prot, rig, sink, end = run_on_fake(tmp_path, PROTOCOL.replace(
+        "values_hz = [5.0, 5.5, 6.0, 6.5, 7.0, 7.5, 8.0, 15.0]", "values_hz = [14.0, 16.0, 18.0, 20.0, 25.0]"))
+    assert end.status == "completed", end.reason
+    *_, first, second = sink.of(R.StepResult)
+    assert second.drive_v_peak < first.drive_v_peak * (1 + opt.switch_raise)   # no switch rule
+    volt, at_switch = 0.0, None
+    for cmd in rig.exciter.log:
+        head, _, arg = cmd.partition(" ")
+        if head == "VOLT":
+            volt = float(arg)
+        elif head == "FREQ" and float(arg) == 25.0:
+            at_switch = volt                     # the last: the loop check may run at 25 Hz
+    assert at_switch is not None
+    assert at_switch == pytest.approx(second.drive_v_peak * (1 - dip), rel=0.02)
+    assert all(abs(s.level_error_fraction) <= 0.01 for s in sink.of(R.StepResult))
