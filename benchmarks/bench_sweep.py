@@ -202,7 +202,7 @@ def ramp_floor_s(rec, cycles: float, rules: EngineOptions | None = None) -> floa
     ``cycles`` cycles; a decrease at the old frequency before the change, an increase at the
     new one after it), or under the engine's move rules too (``rules``: ``protocols.drive``'s
     ``move_to`` and ``set_drive``: before a frequency change the drive goes to ``glide_dip``
-    below the new drive, to at most ``switch_fraction`` x the old one where the new needs more
+    below the new drive (deeper at high frequencies, ``change_ring_s``), to at most ``switch_fraction`` x the old one where the new needs more
     than ``switch_raise`` more, a raise's last ``glide_dip`` at 1/``final_slew_factor`` of the
     slew; a jump beyond ``jump_ratio`` at zero drive)."""
     st = rec.steps
@@ -229,7 +229,9 @@ def ramp_floor_s(rec, cycles: float, rules: EngineOptions | None = None) -> floa
         elif rules is None:
             total += ramp(v0, v1, f[i - 1] if v1 < v0 else f[i])
         else:
-            low = v1 * (1.0 - rules.glide_dip)
+            dip = max(rules.glide_dip, min(rules.change_dip_max,
+                                           rules.change_ring_s * f[i] / rules.ramp_cycles))
+            low = v1 * (1.0 - dip)
             if v1 > v0 * (1.0 + rules.switch_raise):
                 low = min(low, v0 * rules.switch_fraction)
             if max(f[i] / f[i - 1], f[i - 1] / f[i]) > rules.jump_ratio:
