@@ -128,6 +128,19 @@ def assert_slew_rule(log, prot) -> int:
     return changes
 
 
+def drive_at_change(log, frequency_hz: float) -> float | None:
+    """The drive (V peak) in effect when the fake controller's command ``log`` last changed to
+    ``frequency_hz`` (the loop check may have run there before the step), None if it never did."""
+    volt, at = 0.0, None
+    for cmd in log:
+        head, _, arg = cmd.partition(" ")
+        if head == "VOLT":
+            volt = float(arg)
+        elif head == "FREQ" and float(arg) == frequency_hz:
+            at = volt
+    return at
+
+
 def test_large_frequency_jump_lands_with_slew_rule_and_no_overshoot(tmp_path):
     prot, rig, sink, end = run_on_fake(tmp_path, PROTOCOL)
     assert end.status == "completed", end.reason
@@ -243,13 +256,7 @@ def test_a_large_raise_after_a_frequency_change_is_made_from_a_lowered_drive(tmp
     assert end.status == "completed", end.reason
     first, second = sink.of(R.StepResult)
     assert second.drive_v_peak > first.drive_v_peak * (1 + opt.switch_raise)   # the premise
-    volt, at_switch = 0.0, None
-    for cmd in rig.exciter.log:
-        head, _, arg = cmd.partition(" ")
-        if head == "VOLT":
-            volt = float(arg)
-        elif head == "FREQ" and float(arg) == 5.0:
-            at_switch = volt
+    at_switch = drive_at_change(rig.exciter.log, 5.0)
     assert 5.0 / 2.0 > opt.jump_ratio and at_switch == 0.0
     assert assert_slew_rule(rig.exciter.log, prot) >= 3
     assert all(abs(s.level_error_fraction) <= 0.01 for s in (first, second))

@@ -20,7 +20,7 @@ import pytest
 
 from protocols import records as R
 from protocols.engine import EngineOptions
-from test_level_landing import PROTOCOL, plant_gain, run_on_fake
+from test_level_landing import PROTOCOL, drive_at_change, plant_gain, run_on_fake
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -70,13 +70,7 @@ def test_a_change_at_a_high_frequency_is_made_from_a_deeper_dip(tmp_path):
     assert end.status == "completed", end.reason
     *_, first, second = sink.of(R.StepResult)
     assert second.drive_v_peak < first.drive_v_peak * (1 + opt.switch_raise)   # no switch rule
-    volt, at_switch = 0.0, None
-    for cmd in rig.exciter.log:
-        head, _, arg = cmd.partition(" ")
-        if head == "VOLT":
-            volt = float(arg)
-        elif head == "FREQ" and float(arg) == 25.0:
-            at_switch = volt                     # the last: the loop check may run at 25 Hz
+    at_switch = drive_at_change(rig.exciter.log, 25.0)
     assert at_switch is not None
     assert at_switch == pytest.approx(second.drive_v_peak * (1 - dip), rel=0.02)
     assert all(abs(s.level_error_fraction) <= 0.01 for s in sink.of(R.StepResult))
