@@ -42,6 +42,7 @@ sys.path.insert(0, str(REPO))
 
 from model import build_model, load_subject, resolve_subject            # noqa: E402
 from protocols.estimate import samples_for_uncertainty                  # noqa: E402
+from protocols.drive import change_drive_v                               # noqa: E402
 from protocols.options import EngineOptions                             # noqa: E402
 from protocols.plan import Step, predicted_motion_s, slowest_decay_s   # noqa: E402
 from protocols.spec import load_protocol                                # noqa: E402
@@ -229,14 +230,7 @@ def ramp_floor_s(rec, cycles: float, rules: EngineOptions | None = None) -> floa
         elif rules is None:
             total += ramp(v0, v1, f[i - 1] if v1 < v0 else f[i])
         else:
-            dip = max(rules.glide_dip, min(rules.change_dip_max,
-                                           rules.change_ring_s * f[i] / rules.ramp_cycles))
-            low = v1 * (1.0 - dip)
-            if v1 > v0 * (1.0 + rules.switch_raise):
-                low = min(low, v0 * rules.switch_fraction)
-            if max(f[i] / f[i - 1], f[i - 1] / f[i]) > rules.jump_ratio:
-                low = 0.0
-            low = min(low, v0)
+            low = change_drive_v(rules, f[i - 1], f[i], v0, v1)
             total += ramp(v0, low, f[i - 1]) + (rise(low, v1, f[i]) if v1 > low else 0.0)
     return float(total + ramp(need[-1], 0.0, f[-1]))
 

@@ -94,6 +94,44 @@ class MeasureWindow:
         return np.concatenate(self._head) if self._head else np.zeros(0)
 
 
+def change_drive_v(opt: EngineOptions, old_hz: float, new_hz: float, old_v: float, new_v: float,
+                   need: float | None = None, from_level: bool = True) -> float:
+    """The drive (V peak, at most ``old_v``) at which a change from ``old_hz`` at ``old_v`` V
+    peak to ``new_hz`` (then raised to ``new_v``; ``need``: what the level needs there, default
+    ``new_v``) is made (:meth:`Drive.move_to`, and the motion floor of
+    ``benchmarks/bench_sweep.py``); ``from_level``: the drive is at a step's level, not the
+    loop check's small one. The reasons are in the code."""
+    # the change rings the modes near the new frequency (the old state is not the new
+    # one): a moderately damped one near 27 Hz (in-50th-male, ~0.1 s decay) rang +6.8-7.2 %
+    # above the target ~0.3 s after 25 -> 28 Hz made at 0.9x the new drive. A change at a
+    # lower drive rings less in proportion, and the 8-cycle ramp back up from it lasts at
+    # least change_ring_s for such a ring to decay: at high frequencies the dip is deeper
+    # (a 30 % dip at 28 Hz costs ~0.1 s of motion), at most change_dip_max
+    ring_dip = min(opt.change_dip_max, opt.change_ring_s * new_hz / opt.ramp_cycles)
+    dip = max(opt.glide_dip, ring_dip) if new_hz != old_hz else 0.0
+    # a large raise after the change: the old steady state (at the target) rings on at the
+    # new frequency, whose own level at the old drive is lower and of another phase; near a
+    # lightly damped mode (the loaded platform's, ~2.5 Hz on the simulated rig) the sum
+    # passed the target by 15 % at 2.5 -> 3 Hz (in-50th-male on the us-50th-male model); so
+    # the change is made at most at switch_fraction of the old drive
+    low = new_v * (1.0 - dip)
+    # (by what the new frequency needs, not by new_v: a move below the prediction, capped by
+    # its uncertainty or from below, rings the same way: +8.5 % at 2.5 -> 3 Hz)
+    if dip > 0 and max(new_v, need or 0.0) > old_v * (1.0 + opt.switch_raise):
+        low = min(low, old_v * opt.switch_fraction)
+    # a jump in frequency (beyond jump_ratio either way, not the small steps of a stepped
+    # sweep): the old steady state's displacement rings on at the loaded platform's own
+    # mode whatever the new drive (2 -> 20 Hz: the 18.6 mm of 0.3 g at 2 Hz rang at ~2.4 Hz,
+    # ~4 m/s² peak on the new level: 6-6.9 m/s², the platform limit 4 passed), so the drive
+    # goes to zero first and the new frequency's ramps in from zero
+    # (from a step's level: the loop check's small drive leaves little to ring, and the
+    # first step's probe glides from it)
+    ratio = max(new_hz / old_hz, old_hz / new_hz) if old_hz > 0 else 1.0
+    if ratio > opt.jump_ratio and from_level:
+        low = 0.0
+    return min(low, old_v)
+
+
 class Drive:
     """Block loop and drive commands of one session (see the module doc).
 
@@ -357,35 +395,8 @@ class Drive:
         if not self.output_is_on:
             self.output_on(frequency_hz, v)
             return
-        # the change rings the modes near the new frequency (the old state is not the new
-        # one): a moderately damped one near 27 Hz (in-50th-male, ~0.1 s decay) rang +6.8-7.2 %
-        # above the target ~0.3 s after 25 -> 28 Hz made at 0.9x the new drive. A change at a
-        # lower drive rings less in proportion, and the 8-cycle ramp back up from it lasts at
-        # least change_ring_s for such a ring to decay: at high frequencies the dip is deeper
-        # (a 30 % dip at 28 Hz costs ~0.1 s of motion), at most change_dip_max
-        ring_dip = min(self.opt.change_dip_max,
-                       self.opt.change_ring_s * frequency_hz / self.opt.ramp_cycles)
-        dip = max(self.opt.glide_dip, ring_dip) if frequency_hz != self.freq else 0.0
-        # a large raise after the change: the old steady state (at the target) rings on at the
-        # new frequency, whose own level at the old drive is lower and of another phase; near a
-        # lightly damped mode (the loaded platform's, ~2.5 Hz on the simulated rig) the sum
-        # passed the target by 15 % at 2.5 -> 3 Hz (in-50th-male on the us-50th-male model); so
-        # the change is made at most at switch_fraction of the old drive
-        low = v * (1.0 - dip)
-        # (by what the new frequency needs, not by v: a move below the prediction, capped by
-        # its uncertainty or from below, rings the same way: +8.5 % at 2.5 -> 3 Hz)
-        if dip > 0 and max(v, need or 0.0) > self.drive * (1.0 + self.opt.switch_raise):
-            low = min(low, self.drive * self.opt.switch_fraction)
-        # a jump in frequency (beyond jump_ratio either way, not the small steps of a stepped
-        # sweep): the old steady state's displacement rings on at the loaded platform's own
-        # mode whatever the new drive (2 -> 20 Hz: the 18.6 mm of 0.3 g at 2 Hz rang at ~2.4 Hz,
-        # ~4 m/s² peak on the new level: 6-6.9 m/s², the platform limit 4 passed), so the drive
-        # goes to zero first and the new frequency's ramps in from zero
-        # (from a step's level: the loop check's small drive leaves little to ring, and the
-        # first step's probe glides from it)
-        ratio = max(frequency_hz / self.freq, self.freq / frequency_hz) if self.freq > 0 else 1.0
-        if ratio > self.opt.jump_ratio and self.moved_at_level > 0:
-            low = 0.0
+        low = change_drive_v(self.opt, self.freq, frequency_hz, self.drive, v, need,
+                             from_level=self.moved_at_level > 0)
         if low < self.drive:
             self.set_drive(low, catch_up=False)
         self.ex.set_frequency(frequency_hz)

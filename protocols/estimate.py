@@ -11,6 +11,8 @@ residual after the fundamental, its harmonics and the offset are removed (N − 
 freedom). With gaps the uncertainties come from the exact least-squares covariance.
 Assumption: the residual is white and uncorrelated between channels.
 SNR (dB) = 20 log10(signal rms / residual rms), signal rms = |X|/√2.
+:func:`fit_with_ring` fits the sine beside the free ringing of a lightly damped mode that a
+frequency change excited (the first step's probe, the early fit of a step's settle).
 Units: as the input (m/s² for accelerations), frequencies Hz, phases rad or deg as named.
 """
 from __future__ import annotations
@@ -19,6 +21,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import least_squares
 
 HARMONICS = 5          # THD from harmonics 2..5 (those below 0.45 fs)
 
@@ -155,6 +158,57 @@ def fit_amplitude(x, fs: float, f: float) -> float:
     """Peak amplitude of the sine at f (Hz) over the last whole cycles of ``x`` (units of x);
     nan when there is less than one whole cycle (see :func:`fit_last_cycles`)."""
     return abs(fit_last_cycles(x, fs, f))
+
+
+@dataclass(frozen=True)
+class RingFit:
+    """:func:`fit_with_ring` of one window: ``amplitude`` the complex amplitude of the sine at
+    the drive frequency (m/s² peak, phase at the window's first sample), the free ringing's
+    frequency (Hz), decay rate (1/s) and amplitude at the window's start (m/s² peak), and the
+    rms of what neither explains (m/s²)."""
+
+    amplitude: complex
+    ring_hz: float
+    ring_decay_per_s: float
+    ring_m_s2_peak: float
+    residual_rms: float
+
+    @property
+    def ring_damping_ratio(self) -> float:
+        """The ringing mode's damping ratio, decay / (2 pi frequency) (light damping)."""
+        return self.ring_decay_per_s / (2.0 * math.pi * self.ring_hz)
+
+
+def fit_with_ring(x: np.ndarray, fs: float, f: float) -> RingFit:
+    """Least squares of ``x`` (m/s², sampled at ``fs`` Hz, NaN for lost samples) as a sine at
+    ``f`` Hz, a constant and one exponentially decaying sine: the free ringing of a mode that a
+    frequency change excited. Linear in the four amplitudes and the constant; the ringing's
+    frequency (0.25 x ... 12 x f, at most 0.4 fs) and decay (0 ... 50 /s) by a coarse grid, then
+    ``scipy.optimize.least_squares`` (variable projection: the amplitudes solved for each
+    trial). Raises ValueError for fewer than 20 finite samples."""
+    x = np.asarray(x, dtype=float)
+    k = np.flatnonzero(np.isfinite(x))
+    if k.size < 20:
+        raise ValueError(f"{k.size} finite samples are too few for a ringing fit")
+    y, t = x[k], k / fs
+    w = 2.0 * math.pi * f
+    base = np.column_stack([np.cos(w * t), np.sin(w * t), np.ones_like(t)])
+    top_hz = min(12.0 * f, 0.4 * fs)
+
+    def solve(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        fn, decay = p
+        e = np.exp(-decay * t)
+        m = np.column_stack([base, e * np.cos(2 * math.pi * fn * t), e * np.sin(2 * math.pi * fn * t)])
+        c, *_ = np.linalg.lstsq(m, y, rcond=None)
+        return c, y - m @ c
+
+    grid = [(fn, decay) for fn in np.geomspace(0.25 * f, top_hz, 48) for decay in (0.3, 1.0, 3.0, 10.0)]
+    start = min(grid, key=lambda p: float(np.sum(solve(np.array(p))[1] ** 2)))
+    res = least_squares(lambda p: solve(p)[1], np.array(start), bounds=([0.2 * f, 0.0], [top_hz, 50.0]),
+                        x_scale=[f, 1.0])
+    c, r = solve(res.x)
+    return RingFit(complex(c[0], -c[1]), float(res.x[0]), float(res.x[1]), float(math.hypot(c[3], c[4])),
+                   float(np.sqrt(np.mean(r ** 2))))
 
 
 def wrap_deg(phase_deg: float) -> float:

@@ -30,6 +30,13 @@ from protocols.options import EngineOptions
 from protocols.safety import SafetyFault, UnreachableStep
 
 
+def gain_low(g: float, u: float) -> float:
+    """The low end of a predicted V per m/s² peak ``g`` of uncertainty ``u`` (fraction) that a
+    limit check before a move assumes (:meth:`LevelLoop.check_new_frequency`: the highest feet
+    level the move can give): g (1 - u), for u up to 0.5."""
+    return g * (1.0 - min(u, 0.5))
+
+
 @dataclass
 class LevelController:
     """The multiplicative drive update of the level loop.

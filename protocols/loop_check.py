@@ -12,7 +12,7 @@ The probe's frequency change (from the loop check's, with the drive on) leaves t
 state ringing at the rig's lightly damped modes: at the first step's 2 Hz on the simulated rig
 the loaded platform's mode rings at ~2.37 Hz, decaying at ~1.1 /s (damping ratio ~0.07), at
 first larger than the probe's own level. Windows of a plain sine fit disagree until it has
-decayed (three 2 s windows after a 1.5 s settle: 7.5 s of motion). :func:`fit_with_ring` fits
+decayed (three 2 s windows after a 1.5 s settle: 7.5 s of motion). ``estimate.fit_with_ring`` fits
 that ringing with the level (a sine at the drive frequency, a constant and one exponentially
 decaying sine whose frequency and decay are fitted), so the probe's level is known once two
 fits over a growing window agree (about 2 s), the ringing's frequency and damping with it.
@@ -21,72 +21,19 @@ Units: Hz, m/s² peak, V peak, s of rig time.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from protocols.drive import Drive
 from protocols.emitter import Emitter
-from protocols.estimate import fit_amplitude, fit_last_cycles
+from protocols.estimate import RingFit, fit_amplitude, fit_last_cycles, fit_with_ring
 from protocols.interfaces import Phase
-from protocols.level import LevelLoop
+from protocols.level import LevelLoop, gain_low
 from protocols.options import EngineOptions
 from protocols.plan import Step
 from protocols.platform_gain import PlatformGain
 from protocols.safety import LoopCheckResult, SafetyFault, evaluate_loop_check, loop_check_frequency
-
-
-@dataclass(frozen=True)
-class RingFit:
-    """:func:`fit_with_ring` of one window: ``amplitude`` the complex amplitude of the sine at
-    the drive frequency (m/s² peak, phase at the window's first sample), the free ringing's
-    frequency (Hz), decay rate (1/s) and amplitude at the window's start (m/s² peak), and the
-    rms of what neither explains (m/s²)."""
-
-    amplitude: complex
-    ring_hz: float
-    ring_decay_per_s: float
-    ring_m_s2_peak: float
-    residual_rms: float
-
-    @property
-    def ring_damping_ratio(self) -> float:
-        """The ringing mode's damping ratio, decay / (2 pi frequency) (light damping)."""
-        return self.ring_decay_per_s / (2.0 * math.pi * self.ring_hz)
-
-
-def fit_with_ring(x: np.ndarray, fs: float, f: float) -> RingFit:
-    """Least squares of ``x`` (m/s², sampled at ``fs`` Hz, NaN for lost samples) as a sine at
-    ``f`` Hz, a constant and one exponentially decaying sine: the free ringing of a mode that a
-    frequency change excited. Linear in the four amplitudes and the constant; the ringing's
-    frequency (0.25 x ... 12 x f, at most 0.4 fs) and decay (0 ... 50 /s) by a coarse grid, then
-    ``scipy.optimize.least_squares`` (variable projection: the amplitudes solved for each
-    trial). Raises ValueError for fewer than 20 finite samples."""
-    x = np.asarray(x, dtype=float)
-    k = np.flatnonzero(np.isfinite(x))
-    if k.size < 20:
-        raise ValueError(f"{k.size} finite samples are too few for a ringing fit")
-    y, t = x[k], k / fs
-    w = 2.0 * math.pi * f
-    base = np.column_stack([np.cos(w * t), np.sin(w * t), np.ones_like(t)])
-    top_hz = min(12.0 * f, 0.4 * fs)
-
-    def solve(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        fn, decay = p
-        e = np.exp(-decay * t)
-        m = np.column_stack([base, e * np.cos(2 * math.pi * fn * t), e * np.sin(2 * math.pi * fn * t)])
-        c, *_ = np.linalg.lstsq(m, y, rcond=None)
-        return c, y - m @ c
-
-    grid = [(fn, decay) for fn in np.geomspace(0.25 * f, top_hz, 48) for decay in (0.3, 1.0, 3.0, 10.0)]
-    start = min(grid, key=lambda p: float(np.sum(solve(np.array(p))[1] ** 2)))
-    res = least_squares(lambda p: solve(p)[1], np.array(start), bounds=([0.2 * f, 0.0], [top_hz, 50.0]),
-                        x_scale=[f, 1.0])
-    c, r = solve(res.x)
-    return RingFit(complex(c[0], -c[1]), float(res.x[0]), float(res.x[1]), float(math.hypot(c[3], c[4])),
-                   float(np.sqrt(np.mean(r ** 2))))
 
 
 def loop_check_allowance_s(plan: Sequence[Step], first: int, predict: Callable[[float], complex],
@@ -179,7 +126,7 @@ class LoopCheck:
         if g is not None and u <= self.opt.approach_uncertainty:
             return                  # an honest prediction there already (the platform's
                                     # calibration and the loop check): the step glides to it
-        low = None if g is None else g * (1.0 - min(u, 0.5))      # V per m/s², its low end
+        low = None if g is None else gain_low(g, u)                # V per m/s², its low end
         v = v_check if low is None else min(v_check, 0.5 * target * low)
         self.level.check_new_frequency(f1, v, low, abs(complex(self.predict(f1))))
         self.drive.move_to(f1, v)
@@ -198,7 +145,7 @@ class LoopCheck:
     def _fit_probe(self, f: float) -> tuple[float, float, RingFit | None]:
         """The probe's level at ``f`` Hz right after its frequency change (m/s² peak), the
         relative spread of its last two fits, and the ringing fitted with it: fits of the level
-        with the ringing (:func:`fit_with_ring`) over the samples since the move, first after
+        with the ringing (``estimate.fit_with_ring``) over the samples since the move, first after
         ``probe_ring_first_cycles`` cycles (at least ``probe_ring_first_s``), then every cycle
         (at least ``probe_ring_step_s``) more, until two agree within ``probe_ring_agree`` and
         what the fit leaves is the sensors' noise (rms at most 1.5 x that of the loop check's

@@ -34,7 +34,7 @@ class EngineOptions:
     probe_ring_first_cycles: float = 3.0   # the first step's probe: a level fit with the
     probe_ring_first_s: float = 1.0        # ringing of its frequency change after this long,
     probe_ring_step_s: float = 0.5         # then every cycle (at least this) more, until two
-    probe_ring_agree: float = 0.004        # agree within this (loop_check.fit_with_ring)
+    probe_ring_agree: float = 0.004        # agree within this (estimate.fit_with_ring)
     fit_agree: float = 0.008           # a fit before an approach's update: two consecutive
     fit_max_windows: int = 3           # windows agreeing within this, at most this many
     fit_wait_wall_s: float = 0.3       # wait this long (wall) for a running gain fit, at most

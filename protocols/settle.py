@@ -12,10 +12,9 @@ from typing import Any
 import numpy as np
 
 from protocols.drive import Drive
-from protocols.estimate import fit_amplitude, whole_cycles
+from protocols.estimate import fit_amplitude, fit_with_ring, sine_fit, whole_cycles
 from protocols.interfaces import Phase
 from protocols.level import LevelController
-from protocols.loop_check import fit_with_ring
 from protocols.options import EngineOptions
 from protocols.plan import Step
 
@@ -54,10 +53,9 @@ class Settle:
         return min(step.settle_s, max(least, fraction * step.settle_s))
 
     def run(self, step: Step, land: LevelController, check_early: bool,
-                seconds: float | None = None, change: float = 0.0) -> tuple[float, bool, float]:
+            seconds: float | None = None, change: float = 0.0) -> tuple[float, bool]:
         """Wait ``seconds`` (default ``step.settle_s``) at the current drive, checking the
-        level inside it:
-        (feet m/s² peak over the end of the settle, a miss seen early, s waited). With
+        level inside it: (feet m/s² peak over the end of the settle, a miss seen early). With
         ``check_early`` the first ``level_settle`` + ``level_fit`` of it are a level fit (phase
         LEVEL, outside the abort band's watch); a level there beyond what the step may still
         land from (:meth:`_early_miss`) ends the settle at once (it would only be waited out
@@ -75,15 +73,15 @@ class Settle:
             a = self.fit_end(feet, f, fit_s)
             drift = self._drift(feet, f, fit_s)
             self.ringing = drift is None or drift > opt.ring_drift
-            if drift is not None and drift > opt.ring_drift:
+            if drift is not None and self.ringing:
                 a = self._without_ringing(feet, f, a)
             if math.isfinite(a) and abs(land.error(a)) > self._early_miss(step, drift, change):
-                return a, True, len(feet) / d.fs
+                return a, True
         if left > 0.5 / d.fs:
             feet, _h, _ = d.collect(left, Phase.SETTLE)
             parts.append(feet)
         feet = np.concatenate(parts) if parts else np.zeros(0)
-        return self.fit_end(feet, f, min(total, max(fit_s, 0.5 * total))), False, len(feet) / d.fs
+        return self.fit_end(feet, f, min(total, max(fit_s, 0.5 * total))), False
 
     def _drift(self, feet: np.ndarray, f: float, fit_s: float) -> float | None:
         """The relative difference of the level fits over the two halves of the last ``fit_s``
@@ -98,7 +96,7 @@ class Settle:
 
     def _without_ringing(self, feet: np.ndarray, f: float, plain: float) -> float:
         """The level (m/s² peak) of the settle's early window ``feet`` with the free ringing
-        of a lightly damped mode fitted beside it (``loop_check.fit_with_ring``: the sine at
+        of a lightly damped mode fitted beside it (``estimate.fit_with_ring``: the sine at
         ``f``, a constant, one decaying sine), where the halves of the plain fit (``plain``)
         drift beyond ``ring_drift``: after a large move near the loaded platform's mode (~2.4-2.6
         Hz on the simulated rig, decaying at ~1.2 /s) the plain fit over the window's last 4
@@ -115,12 +113,7 @@ class Settle:
             ring = fit_with_ring(feet, fs, f)
         except ValueError:
             return plain
-        t = np.arange(len(feet)) / fs
-        ok = np.isfinite(feet)
-        m = np.column_stack([np.cos(2 * math.pi * f * t), np.sin(2 * math.pi * f * t),
-                             np.ones_like(t)])[ok]
-        c, *_ = np.linalg.lstsq(m, feet[ok], rcond=None)
-        plain_rms = float(np.sqrt(np.mean((feet[ok] - m @ c) ** 2)))
+        plain_rms = sine_fit(feet, fs, f, harmonics=1).residual_rms
         a = abs(ring.amplitude)
         if a > 0 and ring.residual_rms <= min(0.5 * plain_rms, 0.02 * a):
             return a

@@ -14,7 +14,8 @@ check runs *inside* the settle time the step needs anyway (:class:`protocols.set
 fit after a short wait catches a miss at once (beyond the landing window and the move's
 transient, measured as the drift between the halves of that fit) and updates it inside the
 settle; the fit over the end of the settle decides: within ``land_fraction`` x the
-tolerance, the measurement starts at once (no update). Only a miss costs updates (``level.LevelLoop.update``) and a new settle. A prediction
+tolerance, the measurement starts at once (no update). Only a miss costs updates
+(``level.LevelLoop.update``) and a new settle. A prediction
 that rests on almost nothing (``platform_gain.UNKNOWN``) approaches from below (prediction x
 (1 - u)) and fits before the settle. Before any change the predicted feet and head levels are
 checked against the limits; a step whose level needs more than the drive ceiling is refused
@@ -40,7 +41,7 @@ from protocols.emitter import Emitter
 from protocols.estimate import StepEstimate, whole_cycles
 from protocols.exposure import ExposureMeter
 from protocols.interfaces import Phase
-from protocols.level import LevelController, LevelLoop
+from protocols.level import LevelController, LevelLoop, gain_low
 from protocols.loop_check import LoopCheck
 from protocols.options import EngineOptions
 from protocols.plan import Step
@@ -52,13 +53,6 @@ from protocols.settle import Settle
 Estimator = Callable[..., StepEstimate]
 
 LIMIT_MARGIN = 0.95   # a move's drive keeps its worst-case feet level this far below the limit
-
-
-def _gain_low(g: float, u: float) -> float:
-    """The low end of a predicted V per m/s² peak ``g`` of uncertainty ``u`` (fraction) that the
-    limit check before a move assumes (the highest feet level the move can give): g (1 - u),
-    for u up to 0.5."""
-    return g * (1.0 - min(u, 0.5))
 
 
 @dataclass
@@ -141,8 +135,8 @@ class StepRunner:
         settle_s, early = step.settle_s, True
         while True:
             began = d.samples
-            a, early_miss, _waited = self.settle.run(step, land, check_early=early,
-                                                  seconds=settle_s, change=change)
+            a, early_miss = self.settle.run(step, land, check_early=early, seconds=settle_s,
+                                            change=change)
             if not early_miss and land.within(a):
                 break
             if updates >= opt.max_level_updates:
@@ -287,11 +281,10 @@ class StepRunner:
         # A target that itself comes near a limit is left to the check to refuse (a head that
         # would pass its limit at the target is refused before it moves, not approached)
         lim = self.level.limits
-        head_per_feet = abs(complex(self.predict(f))) * self._head_margin(f, measured)
-        feet_max = LIMIT_MARGIN * min(lim.platform_m_s2_peak,
-                                      lim.head_m_s2_peak / max(head_per_feet, 1e-12))
+        feet_max = LIMIT_MARGIN * min(lim.platform_m_s2_peak, lim.head_m_s2_peak
+                                      / max(self._head_per_feet(f, measured), 1e-12))
         if target * (1.0 + tol) <= feet_max:
-            v = min(v, feet_max * _gain_low(g, u))
+            v = min(v, feet_max * gain_low(g, u))
         return Move(step.index, g, u, source, need, v, glide)
 
     def _emit_step(self, step: Step, mv: Move) -> None:
@@ -305,8 +298,8 @@ class StepRunner:
         (SafetyFault); ``measured``: (Hz, measured / predicted |T|) of a step not yet in
         ``results`` (the one ending now)."""
         f = step.frequency_hz
-        self.level.check_new_frequency(f, mv.v, _gain_low(mv.g, mv.u),
-                                       abs(complex(self.predict(f))) * self._head_margin(f, measured))
+        self.level.check_new_frequency(f, mv.v, gain_low(mv.g, mv.u),
+                                       self._head_per_feet(f, measured))
 
     def _move(self, step: Step, mv: Move) -> None:
         d = self.drive
@@ -321,6 +314,11 @@ class StepRunner:
         self._motion_mark = self.exposure.motion_s
         self._premoved = None
         self.moving_to = -1
+
+    def _head_per_feet(self, f: float, measured: tuple[float, float] | None) -> float:
+        """The head/feet ratio the limit checks before a move at ``f`` assume: the model's
+        |T| times :meth:`_head_margin`."""
+        return abs(complex(self.predict(f))) * self._head_margin(f, measured)
 
     def _head_margin(self, f: float, measured: tuple[float, float] | None = None) -> float:
         """How much more the head moved than predicted at the nearest measured step (measured /

@@ -12,7 +12,7 @@ import pytest
 
 from protocols import records as R
 from protocols.estimate import fit_amplitude
-from protocols.loop_check import fit_with_ring
+from protocols.estimate import fit_with_ring
 
 pytestmark = pytest.mark.timeout(180)
 
