@@ -63,6 +63,7 @@ LOOP_CHECK_V_PEAK = 0.5          # the loop check's second drive (2 x probe_driv
 OPT = EngineOptions()            # the step runner's glide_uncertainty, approach_uncertainty,
 LAND_FRACTION = OPT.land_fraction   # land_fraction
 PROBE_FRACTION = 0.25            # the first step's probe: about a quarter of the level
+MODAL = True                     # the predictor fits the subject's modes to the measured T
 OFF = (1.2, 0.8, 1.2, 0.8)       # a calibration off by 20 %: M, k, c, force per volt
 
 
@@ -84,6 +85,11 @@ class TruePlant:
         self.per_volt = truth["response_per_volt"]       # (3, n): feet m/s² per V, linear range
         p = rig.params
         self.c3 = p.amp_h3 / p.amp_saturation_v ** 2
+
+    def head_per_feet(self, f_hz: float) -> complex:
+        """The rig subject's head/feet transmissibility (complex) at ``f_hz``."""
+        r = self.per_volt(np.array([f_hz]))
+        return complex(r[1, 0] / r[0, 0])
 
     def feet_per_volt(self, f_hz: float) -> float:
         return float(abs(self.per_volt(np.array([f_hz]))[0, 0]))
@@ -109,7 +115,8 @@ def platform_prior(params: RigParams, off=(1.0, 1.0, 1.0, 1.0), rel=CLAIM) -> Pl
                          params.damping_N_s_per_m * off[2], params.force_per_volt_N * off[3], rel)
 
 
-def replay(plant: TruePlant, mass, freqs, target, tol, loop_hz, prior, noise=0.0, seed=0):
+def replay(plant: TruePlant, mass, freqs, target, tol, loop_hz, prior, noise=0.0, seed=0,
+           modes=None):
     """Per step (f, predicted, true, u, source), and the fit times (ms), as the step runner
     feeds the predictor; ``noise``: relative sd of each measured feet level (seeded)."""
     rng = np.random.default_rng(seed)
@@ -117,7 +124,7 @@ def replay(plant: TruePlant, mass, freqs, target, tol, loop_hz, prior, noise=0.0
     def measured(a: float) -> float:
         return a * (1.0 + noise * rng.standard_normal())
 
-    pg = PlatformGain(mass, platform=prior)
+    pg = PlatformGain(mass, platform=prior, modes=modes)
     t0 = time.perf_counter()           # with a calibration the first point starts a fit
     pg.remember(loop_hz, LOOP_CHECK_V_PEAK, measured(plant.feet_at(loop_hz, LOOP_CHECK_V_PEAK)))
     pg.wait_fit(30.0)
@@ -143,7 +150,9 @@ def replay(plant: TruePlant, mass, freqs, target, tol, loop_hz, prior, noise=0.0
         pg.start_fit(freqs[i + 1] if i + 1 < len(freqs) else None)
         pg.wait_fit(30.0)
         fit_ms.append((time.perf_counter() - t0) * 1e3)
-        pg.remember(f, v, a, predicted=g if source == "physical" else None)
+        t = plant.head_per_feet(f)
+        pg.remember(f, v, a, predicted=g if source == "physical" else None,
+                    transmissibility=abs(t), phase_deg=float(np.degrees(np.angle(t))))
     return rows, fit_ms
 
 
@@ -205,7 +214,8 @@ def run_case(subject, prior: PlatformPrior | None, loop_check: str = "rule", noi
     loop_hz = freqs[0] if loop_check == "first" else loop_check_frequency(
         freqs, lambda f: complex(predicting.transmissibility(f, to="H")))
     rows, fit_ms = replay(TruePlant(subject), predicting.apparent_mass_kg, freqs, target, tol,
-                          loop_hz, prior, noise)
+                          loop_hz, prior, noise,
+                          modes=predicting.modes(("H", "force")) if MODAL else None)
     if loop_hz == freqs[0]:           # the first step is where the loop check measured
         rows = rows[1:]
     return rows, fit_ms

@@ -41,6 +41,13 @@ be honest, the damping's above all (near the mode ``c/ω`` is most of ``|V/a|``)
 calibration the form needs ``MIN_FREQUENCIES`` points and the
 :class:`protocols.level.GainMemory` predicts before.
 
+**The subject's own modes** (``modes``, :mod:`protocols.subject_fit`): where the predicting
+model's modes are given, each fit first fits the subject's mode frequencies, damping and head
+residues to the head/feet transmissibilities measured so far (complex, accurate to ~0.03 %),
+and ``M_app`` is then the apparent mass those modes give; ``μ``, ``λ`` take up the rest.
+Offline, in-50th-male on the us-50th-male model: 22 -> 33 of 37 steps within 0.8 %, 13 -> 29
+land (its resonance at 6-10 Hz, missed by 2-6 % with the model's modes, within 0.8 %).
+
 **Fit** (in a background thread, :meth:`PlatformGain.start_fit`): least squares on ln |V/a|,
 each point ± ``SIGMA_POINT`` and weighted toward the next step's frequency
 (exp(-½ (octaves / ``LOCAL_OCTAVES``)²): where the form cannot follow a subject unlike the
@@ -106,6 +113,7 @@ from scipy.optimize import least_squares
 from scipy.stats import chi2 as chi2_dist
 
 from protocols.level import GainMemory
+from protocols.subject_fit import SubjectModes
 
 UNKNOWN = 0.9             # the uncertainty of a prediction that rests on (almost) nothing
 MIN_UNCERTAINTY = 0.003   # fit, noise and drift of a well-known plant, fraction
@@ -170,15 +178,23 @@ class _Fit:
     points: dict
     tight: bool = False       # the calibration held to its stated uncertainty
     chi2: float = 0.0         # the fit's chi-square (points and prior pulls)
+    mass: np.ndarray | None = None   # the apparent-mass table it used (None: the model's)
 
 
 class PlatformGain:
     """Converged points (frequency Hz -> V per m/s² peak) and the prediction from them.
-    ``platform``: the empty platform's calibration, when the rig file gives one."""
+    ``platform``: the empty platform's calibration, when the rig file gives one. ``modes``:
+    the predicting model's :class:`model.Modes` of the outputs ``("H", "force")``
+    (``BodyModel.modes(("H", "force"))``): the subject's own modes are then fitted to the
+    measured head/feet transmissibilities (:meth:`remember`'s ``transmissibility``,
+    ``phase_deg``) and the form's ``M_app`` is the apparent mass they give
+    (:mod:`protocols.subject_fit`); without it the model's ``apparent_mass_kg``."""
 
     def __init__(self, apparent_mass_kg: Callable[[float], complex] | None = None,
-                 platform: PlatformPrior | None = None):
+                 platform: PlatformPrior | None = None, modes=None):
         self.platform = platform
+        self.heads: dict[float, complex] = {}    # Hz -> measured head/feet (complex)
+        self._subject = None if modes is None else SubjectModes(modes)
         self.memory = GainMemory()
         self.errors: list[tuple[float, float]] = []   # (Hz, realised error: predicted/actual - 1)
         self._grid = self._mass = None
@@ -235,15 +251,21 @@ class PlatformGain:
         return 1 if self.platform is not None else MIN_FREQUENCIES
 
     def remember(self, frequency_hz: float, drive_v_peak: float, feet_m_s2_peak: float,
-                 predicted: float | None = None) -> None:
+                 predicted: float | None = None, transmissibility: float | None = None,
+                 phase_deg: float | None = None) -> None:
         """A converged step; with ``predicted`` (the V per m/s² predicted for it before), its
-        realised prediction error is kept for the uncertainty of the next predictions. With a
+        realised prediction error is kept for the uncertainty of the next predictions;
+        ``transmissibility``, ``phase_deg``: the step's measured head/feet |T| and arg T
+        (degrees), for the fit of the subject's modes (``modes``). With a
         calibration, the first point starts the first fit itself (from the prior: ~10 ms), so
         the step after the loop check predicts from it (the step runner waits for a running
         fit before predicting)."""
         if not (feet_m_s2_peak > 0 and drive_v_peak > 0):
             return
         self.memory.remember(frequency_hz, drive_v_peak, feet_m_s2_peak)
+        if transmissibility is not None and phase_deg is not None and transmissibility > 0:
+            self.heads[float(frequency_hz)] = complex(transmissibility * np.exp(
+                1j * np.radians(phase_deg)))
         self.probes.pop(float(frequency_hz), None)       # a converged step replaces a probe
         if self._fit is None and self.platform is not None:   # the first point (the loop check)
             self.start_fit(frequency_hz)
@@ -290,7 +312,8 @@ class PlatformGain:
         if self._mass is None or len(self.memory.points) < self._min_points() or self.fitting():
             return
         points = dict(self.memory.points)
-        self._worker = threading.Thread(target=self._fit_now, args=(points, toward_hz),
+        self._worker = threading.Thread(target=self._fit_now,
+                                        args=(points, toward_hz, dict(self.heads)),
                                         daemon=True, name="platform-gain-fit")
         self._worker.start()
 
@@ -303,24 +326,28 @@ class PlatformGain:
         if self._worker is not None:
             self._worker.join(timeout_wall_s)
 
-    def _fit_now(self, points: dict[float, float], toward_hz: float | None = None) -> None:
-        weak = self._fitted_to(points, toward_hz, False)
+    def _fit_now(self, points: dict[float, float], toward_hz: float | None = None,
+                 heads: dict[float, complex] | None = None) -> None:
+        mass = None
+        if self._subject is not None and heads:
+            mass = self._subject.response(self._grid, self._subject.fit(heads))[1]
+        weak = self._fitted_to(points, toward_hz, False, mass=mass)
         fit = weak
         if self.trusting:
-            tight = self._fitted_to(points, toward_hz, True)
-            if self._agrees(points):
+            tight = self._fitted_to(points, toward_hz, True, mass=mass)
+            if self._agrees(points, mass):
                 fit = tight
         self._weak = weak                   # (predict() may run meanwhile: each is whole)
         self._fit = fit
         if not fit.tight:
             self.trusting = False           # for good: the points disagree with it
 
-    def _agrees(self, points: dict[float, float]) -> bool:
+    def _agrees(self, points: dict[float, float], mass: np.ndarray | None = None) -> bool:
         """Whether the points agree with the calibration held to its stated uncertainty: the
         chi-square of the form fitted to all of them (unweighted, each ``SIGMA_POINT``) with
         that prior (its pull on each held parameter included) below the ``AGREE_P`` quantile
         for as many degrees of freedom as points."""
-        fit = self._fitted_to(points, None, True, remember=False)
+        fit = self._fitted_to(points, None, True, remember=False, mass=mass)
         self.chi2 = fit.chi2
         return fit.chi2 <= chi2_dist.ppf(AGREE_P, len(points))
 
@@ -366,10 +393,10 @@ class PlatformGain:
         """(ln V per m/s², u) predicted at ``f`` from the point at ``near`` with ``fit``; a fit
         holding the calibration to its claim: u at least its difference from the weak fit's
         prediction (where the points alone say otherwise)."""
-        ln_g = self._ln_predict(fit.q, f, near)
+        ln_g = self._ln_predict(fit, f, near)
         u = self._uncertainty(fit, f, near)
         if fit.tight and self._weak is not None:
-            u = max(u, abs(ln_g - self._ln_predict(self._weak.q, f, near)))
+            u = max(u, abs(ln_g - self._ln_predict(self._weak, f, near)))
         return ln_g, u
 
     def _test_claim(self, f: float, actual: float) -> None:
@@ -386,13 +413,14 @@ class PlatformGain:
             if self._weak is not None:
                 self._fit = self._weak
 
-    def _ln_predict(self, q: np.ndarray, f: float, near: float) -> float:
-        """ln of the V per m/s² predicted at ``f`` with parameters ``q``: the point at ``near``
-        times the form's ratio, and the residual's trend."""
-        lz = np.log(self._shape(q, np.array([f, near])))
-        return math.log(self.memory.points[near]) + lz[0] - lz[1] + self._trend(q, f, near)
+    def _ln_predict(self, fit: _Fit, f: float, near: float) -> float:
+        """ln of the V per m/s² predicted at ``f`` with ``fit``: the point at ``near`` times the
+        form's ratio, and the residual's trend."""
+        lz = np.log(self._shape(fit.q, np.array([f, near]), fit.mass))
+        return (math.log(self.memory.points[near]) + lz[0] - lz[1]
+                + self._trend(fit.q, f, near, fit.mass))
 
-    def _trend(self, q: np.ndarray, f: float, near: float) -> float:
+    def _trend(self, q: np.ndarray, f: float, near: float, mass: np.ndarray | None) -> float:
         """The form's residual (ln of measured / form) over the two points nearest ``f``,
         its slope over ln f extrapolated from ``near`` to ``f`` by ``TREND`` (a subject unlike
         the model leaves a residual that runs on smoothly from step to step)."""
@@ -402,7 +430,7 @@ class PlatformGain:
         f1, f2 = sorted(pts, key=lambda x: abs(math.log(x / f)))[:2]
         if abs(math.log(f1 / f2)) < 1e-6:
             return 0.0
-        r = np.log([pts[f1], pts[f2]]) - np.log(self._shape(q, np.array([f1, f2])))
+        r = np.log([pts[f1], pts[f2]]) - np.log(self._shape(q, np.array([f1, f2]), mass))
         return TREND * float(r[0] - r[1]) / math.log(f1 / f2) * math.log(f / near)
 
     def _uncertainty(self, fit: _Fit, f: float, near: float) -> float:
@@ -416,7 +444,8 @@ class PlatformGain:
             h = 1e-4 * _SCALE[j]
             dq = np.zeros(6)
             dq[j] = h
-            lp, lm = np.log(self._shape(q + dq, fr)), np.log(self._shape(q - dq, fr))
+            lp = np.log(self._shape(q + dq, fr, fit.mass))
+            lm = np.log(self._shape(q - dq, fr, fit.mass))
             grad[j] = ((lp[0] - lp[1]) - (lm[0] - lm[1])) / (2 * h)
         var_fit = max(0.0, float(grad @ fit.cov @ grad)) + SIGMA_POINT ** 2   # + the point's own
         sdl = math.hypot(grad[4] * LOCAL_MU, grad[5] * LOCAL_LN_LAMBDA)
@@ -439,19 +468,22 @@ class PlatformGain:
             u = max(u, REALISED * grown)
         return max(u, MIN_UNCERTAINTY)
 
-    def _mapp(self, f: np.ndarray, ln_lambda: float) -> np.ndarray:
+    def _mapp(self, f: np.ndarray, ln_lambda: float, mass: np.ndarray | None) -> np.ndarray:
+        mass = self._mass if mass is None else mass
         x = np.log(f) - ln_lambda
-        return np.interp(x, self._lg, self._mass.real) + 1j * np.interp(x, self._lg, self._mass.imag)
+        return np.interp(x, self._lg, mass.real) + 1j * np.interp(x, self._lg, mass.imag)
 
-    def _shape(self, q: np.ndarray, f) -> np.ndarray:
-        """|V/a| of the form with parameters ``q`` at frequencies ``f`` (array), V per m/s²."""
+    def _shape(self, q: np.ndarray, f, mass: np.ndarray | None = None) -> np.ndarray:
+        """|V/a| of the form with parameters ``q`` at frequencies ``f`` (array), V per m/s²,
+        with the apparent-mass table ``mass`` (None: the model's)."""
         f = np.atleast_1d(np.asarray(f, float))
         w = 2 * np.pi * f
-        z = np.abs(q[1] - q[2] / w ** 2 - 1j * q[3] / w + q[4] * self._mapp(f, q[5]))
+        z = np.abs(q[1] - q[2] / w ** 2 - 1j * q[3] / w + q[4] * self._mapp(f, q[5], mass))
         return np.maximum(z, 1e-9) * math.exp(q[0])
 
     def _fitted_to(self, points: dict[float, float], toward_hz: float | None = None,
-                   tight: bool = False, remember: bool = True) -> _Fit:
+                   tight: bool = False, remember: bool = True,
+                   mass: np.ndarray | None = None) -> _Fit:
         """Least squares on ln |V/a| over ``points`` (each SIGMA_POINT, weighted toward
         ``toward_hz``) and the prior (``tight``: the calibration held to its stated
         uncertainty, else weakly); the covariance from the Jacobian."""
@@ -464,13 +496,13 @@ class PlatformGain:
         held = np.isfinite(sd0)
 
         def residual(q: np.ndarray) -> np.ndarray:
-            r = np.log(self._shape(q, fs)) - lg
+            r = np.log(self._shape(q, fs, mass)) - lg
             return np.concatenate([sw * r, (q[held] - q0[held]) / sd0[held]])
 
         def start(mkc) -> np.ndarray:
             q = np.array([0.0, *mkc, 1.0, 0.0]) if self.platform is None else q0.copy()
             q[0] = 0.0
-            q[0] = float(np.mean(lg - np.log(self._shape(q, fs))))
+            q[0] = float(np.mean(lg - np.log(self._shape(q, fs, mass))))
             return q
 
         last = self._last_q.get(tight)
@@ -490,4 +522,4 @@ class PlatformGain:
             self._last_q[tight] = q
         jac = best.jac
         cov = np.linalg.pinv(jac.T @ jac)
-        return _Fit(q, cov, points, tight, 2.0 * float(best.cost))
+        return _Fit(q, cov, points, tight, 2.0 * float(best.cost), mass)

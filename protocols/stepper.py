@@ -181,7 +181,8 @@ class StepRunner:
         drive_v = d.drive
         w = self._measure(step)
         est = self._estimate(w.feet(), w.head(), f, w.first)
-        self.gains.remember(f, drive_v, est.feet_m_s2_peak, predicted=predicted)
+        self.gains.remember(f, drive_v, est.feet_m_s2_peak, predicted=predicted,
+                            transmissibility=est.transmissibility, phase_deg=est.phase_deg)
         motion_end = self.exposure.motion_s + max(0, w.end - d.samples) / d.fs
         control_s = max(0.0, motion_end - self._motion_mark - step.settle_s - w.seconds)
         self._motion_mark = motion_end
