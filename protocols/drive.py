@@ -159,6 +159,10 @@ class Drive:
         self.target = 0.0                 # feet target of the current step, m/s² peak (0: none)
         self.moved_at_level = 0.0         # the feet target the last move_to went to (0: none,
                                           # e.g. the loop check's probe), m/s² peak
+        self.moved_at = 0                 # rig sample at which the last move_to (or output_on)
+                                          # began at its new frequency: the frequency change
+                                          # (after any lowering before it), where the step's
+                                          # settle counts from
         self.output_is_on = False
         self.slew = self.ramp_rate        # slew last sent to the controller, V/s
         self.window: MeasureWindow | None = None   # a measurement window still being read
@@ -372,6 +376,7 @@ class Drive:
         self.ex.set_amplitude(0.0)
         self.drive = self.high_v_peak = 0.0
         self.ex.output(True)
+        self.moved_at = self.front()
         self.output_is_on = True
         self.emitter.event("drive", f"output on at {frequency_hz:g} Hz", frequency_hz=frequency_hz)
         self.set_drive(v)
@@ -400,6 +405,9 @@ class Drive:
         if low < self.drive:
             self.set_drive(low, catch_up=False)
         self.ex.set_frequency(frequency_hz)
+        # the rig's 'now' as the change went (exact on the simulated rig: its clock is read
+        # after a command; on hardware the newest sample received)
+        self.moved_at = self.front()
         self.freq = frequency_hz
         self.moved_at_level = self.target
         if v > self.drive:

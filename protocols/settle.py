@@ -53,20 +53,35 @@ class Settle:
         return min(step.settle_s, max(least, fraction * step.settle_s))
 
     def run(self, step: Step, land: LevelController, check_early: bool,
-            seconds: float | None = None, change: float = 0.0) -> tuple[float, bool]:
+            seconds: float | None = None, change: float = 0.0,
+            elapsed: float = 0.0) -> tuple[float, bool]:
         """Wait ``seconds`` (default ``step.settle_s``) at the current drive, checking the
         level inside it: (feet m/s² peak over the end of the settle, a miss seen early). With
         ``check_early`` the first ``level_settle`` + ``level_fit`` of it are a level fit (phase
         LEVEL, outside the abort band's watch); a level there beyond what the step may still
         land from (:meth:`_early_miss`) ends the settle at once (it would only be waited out
-        to be updated)."""
+        to be updated).
+
+        ``elapsed`` (s of rig time): how much of the settle has passed already, since the
+        move's frequency change (``Drive.moved_at``), while the drive was raised to the step's
+        level after it (the raise is part of the transient the settle waits out: the plan's
+        settle bounds that of a sine switched on at once, which a raise over cycles excites
+        less, ``plan.transient_settle_s``). What is left is waited, but never less than the
+        early fit after the raise's end (or the whole settle, where that is shorter), and the
+        fit over the end of the settle (its later half, at least one fit) leaves out the level
+        loop's short settle after the raise's end (the ring of its end, ``Drive.set_drive``)."""
         d, opt, f = self.drive, self.opt, step.frequency_hz
         fit_s = max(opt.level_fit_cycles / f, opt.level_fit_s)
+        short = max(opt.level_settle_cycles / f, opt.level_settle_s)
         parts: list[np.ndarray] = []
         total = step.settle_s if seconds is None else seconds
         left = total
+        end_s = min(total, max(fit_s, 0.5 * total))
+        if elapsed > 0:
+            left = max(total - elapsed, min(total, short + fit_s))
+            end_s = min(left, max(fit_s, 0.5 * total), max(left - short, fit_s))
         if check_early:
-            early_s = min(left, max(opt.level_settle_cycles / f, opt.level_settle_s) + fit_s)
+            early_s = min(left, short + fit_s)
             feet, _h, _ = d.collect(early_s, Phase.LEVEL)
             parts.append(feet)
             left -= len(feet) / d.fs
@@ -81,7 +96,7 @@ class Settle:
             feet, _h, _ = d.collect(left, Phase.SETTLE)
             parts.append(feet)
         feet = np.concatenate(parts) if parts else np.zeros(0)
-        return self.fit_end(feet, f, min(total, max(fit_s, 0.5 * total))), False
+        return self.fit_end(feet, f, end_s), False
 
     def _drift(self, feet: np.ndarray, f: float, fit_s: float) -> float | None:
         """The relative difference of the level fits over the two halves of the last ``fit_s``

@@ -133,10 +133,13 @@ class StepRunner:
                 change = abs(d.drive - before) / max(d.drive, before, 1e-12)
                 updates = 1
         settle_s, early = step.settle_s, True
+        # a glide's settle counts from its frequency change (the raise after it is inside it:
+        # Settle.run); an approach's from here, after its fit and update
+        began = d.moved_at if mv.glide and updates == 0 else d.samples
+        elapsed = max(0.0, (d.samples - began) / d.fs)
         while True:
-            began = d.samples
             a, early_miss = self.settle.run(step, land, check_early=early, seconds=settle_s,
-                                            change=change)
+                                            change=change, elapsed=elapsed)
             if not early_miss and land.within(a):
                 break
             if updates >= opt.max_level_updates:
@@ -161,6 +164,7 @@ class StepRunner:
             else:
                 settle_s = step.settle_s if early_miss else after
             early = settle_s >= step.settle_s
+            began, elapsed = d.samples, 0.0
         self.gains.remember(f, d.drive, a)           # landed: fit meanwhile (while measuring)
         later = self.plan[step.index + 1:]
         self.gains.start_fit(later[0].frequency_hz if later else None)

@@ -409,3 +409,62 @@ def test_the_settle_after_a_small_update_keeps_its_short_settle_where_a_mode_rin
     assert settle.resettle_s(step, 2 * SMALL_UPDATE * 0.02) >= short + fit - 1e-12
     settle.ringing = True
     assert settle.resettle_s(step, small) == pytest.approx(short + fit)
+
+
+LONG_SETTLE_PROTOCOL = PROTOCOL.replace("[settle]\ncycles = 5\nseconds = 0.5",
+                                        "[settle]\ncycles = 10\nseconds = 1.0")
+
+
+def test_a_glides_settle_counts_from_its_frequency_change_with_the_raise_inside_it(tmp_path):
+    """The settle a glide needs (the plan's, for a sine switched on at once) counts from the
+    frequency change: the raise after it is inside it, so the measurement starts the step's
+    settle after the change, not after the raise's end; but never before the level loop's
+    short settle and one level fit have passed after the raise's end (so the fit that decides
+    the landing sees no ramp), and the level over the measurement stays within 1 %. On the
+    fake rig (no transients): the command times and the drive's ramp ends as the rig ran."""
+    path = tmp_path / "protocol.toml"
+    assert LONG_SETTLE_PROTOCOL != PROTOCOL
+    path.write_text(textwrap.dedent(LONG_SETTLE_PROTOCOL))
+    prot = load_protocol(path)
+    plan = make_plan(prot)
+    rig = FakeRig(gain=plant_gain, t=default_t, noise=0.005)
+    ex = rig.exciter
+    changes: list[tuple[float, float]] = []          # (rig s, Hz) of each FREQ command
+    ramp_ends: list[float] = []                      # rig s at which the drive reached its target
+    set_frequency, advance = ex.set_frequency, ex.advance
+
+    def logged_frequency(hz):
+        changes.append((rig.t, float(hz)))
+        set_frequency(hz)
+
+    def watched_advance(dt):
+        was = ex.actual
+        advance(dt)
+        if ex.on and was != ex.actual and ex.actual == ex.target:
+            ramp_ends.append(rig.t)                 # the cell starting now is at the target
+    ex.set_frequency, ex.advance = logged_frequency, watched_advance
+    sink = ListSink()
+    st = R.SessionStarted("s1", prot.name, "2026-01-01T00:00:00+00:00", "0", 1000.0, "", "", "",
+                          {}, tuple(s.to_dict() for s in plan))
+    end = SweepEngine(rig, plan, [sink], protocol=prot, predict=default_t, started=st,
+                      options=EngineOptions(), loading=subject_mass).run()
+    assert end.status == "completed", end.reason
+    opt, fs = EngineOptions(), 1000.0
+    inside = 0
+    for s in sink.of(R.StepResult)[1:]:
+        if s.level_updates:
+            continue
+        f, start = s.frequency_hz, s.first_sample / fs
+        changed = max(t for t, hz in changes if hz == f and t <= start)
+        raised = max(t for t in ramp_ends if t <= start)
+        assert raised >= changed                      # the raise followed the change
+        short = max(opt.level_settle_cycles / f, opt.level_settle_s)
+        fit = max(opt.level_fit_cycles / f, opt.level_fit_s)
+        least = min(s.settle_s, short + fit)
+        assert start - changed >= s.settle_s - 1e-3, (f, start - changed, s.settle_s)
+        assert start - raised >= least - 0.011, (f, start - raised, least)
+        # and no longer than that (a block's reading more at most)
+        assert start - changed <= max(s.settle_s, raised - changed + least) + 0.11
+        assert abs(s.level_error_fraction) <= 0.01
+        inside += start - raised < s.settle_s - 0.05
+    assert inside >= 3                                # the raise was inside the settle
