@@ -327,8 +327,11 @@ class Drive:
         else:
             self._ramp(v, phase, catch_up)
 
-    def _ramp(self, v: float, phase: Phase, catch_up: bool, final: bool = False) -> None:
-        """One ramp to ``v`` V peak at the slew of :meth:`_slew_for` (see :meth:`set_drive`)."""
+    def _ramp(self, v: float, phase: Phase, catch_up: bool, final: bool = False,
+              prompt: bool = False) -> None:
+        """One ramp to ``v`` V peak at the slew of :meth:`_slew_for` (see :meth:`set_drive`);
+        ``prompt``: its end is polled for at once (as where ``catch_up``) though no catch-up
+        follows (the drive's lowering before a frequency change, :meth:`move_to`)."""
         slew = self._slew_for(v, final)
         ramp_s = max(abs(v - self.drive), abs(v - self.high_v_peak)) / slew
         self.set_phase(phase)
@@ -342,7 +345,8 @@ class Drive:
         # the simulated rig), and a raise's slow last part sent at once after its first part
         # let it add to the level: +6.3 % at 25 -> 28 Hz, against +2.6 % with the whole-block
         # polls (which leave the ring up to a block to decay between the two)
-        expected = self.front() + int(math.ceil(ramp_s * self.fs)) if catch_up else None
+        expected = (self.front() + int(math.ceil(ramp_s * self.fs)) if catch_up or prompt
+                    else None)
         self.wait_until(lambda st: not st.ramping, phase, ramp_s + self.opt.ramp_timeout_s,
                         expected_at=expected)
         self.high_v_peak = v
@@ -403,7 +407,9 @@ class Drive:
         low = change_drive_v(self.opt, self.freq, frequency_hz, self.drive, v, need,
                              from_level=self.moved_at_level > 0)
         if low < self.drive:
-            self.set_drive(low, catch_up=False)
+            # the change is sent as the lowering ends (polled for at once: a whole block's
+            # poll cost ~0.07 s of motion at the old frequency a step, measuring nothing)
+            self._ramp(low, Phase.RAMP, catch_up=False, prompt=True)
         self.ex.set_frequency(frequency_hz)
         # the rig's 'now' as the change went (exact on the simulated rig: its clock is read
         # after a command; on hardware the newest sample received)

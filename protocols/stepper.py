@@ -364,11 +364,15 @@ class StepRunner:
 
     def _read_window(self, w: MeasureWindow, f: float) -> None:
         """Read blocks until the window is read to its end, or its end is past the rig's 'now'
-        and at least half of it (and a whole cycle of ``f``) has been read."""
+        and at least half of it (and a whole cycle of ``f``) has been read. The block read
+        while the rig's 'now' is short of the window's end ends there (as ``Drive.wait_until``
+        reads up to a ramp's end), so the next step's move starts as the window ends, not up
+        to a block later (at the motion of the old level, measuring nothing: ~0.05 s a step)."""
         d = self.drive
         while not w.complete and (d.front() < w.end or 2 * w.n < w.end - w.first
                                   or whole_cycles(w.n, d.fs, f) == 0):
-            d.tick()
+            left = w.end - d.front()
+            d.tick(left if left > 0 else None)
 
     def _estimate(self, feet: np.ndarray, head: np.ndarray, f: float, first: int) -> StepEstimate:
         """Whole cycles of the window (from its start) through the estimator. The window holds
