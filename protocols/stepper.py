@@ -154,17 +154,19 @@ class StepRunner:
             # add, so the settle needs what the move's still needs (the settle less the rig
             # time since it began, the update's ramp included: the move's transient decays
             # meanwhile) or what the update's own needs, whichever is longer
-            before = d.drive
+            before, sent = d.drive, d.samples
             self.level.update(land, a)
             updates += 1
             change = abs(d.drive - before) / max(d.drive, before, 1e-12)
             after = self.settle.resettle_s(step, d.drive / before - 1.0)
+            # (the update's own settle counts from its start, its ramp inside it, as a
+            # glide's counts from its frequency change)
             if early_miss and settle_s >= step.settle_s:
-                settle_s = max(step.settle_s - (d.samples - began) / d.fs, after)
+                settle_s = max(step.settle_s - (sent - began) / d.fs, after)
             else:
                 settle_s = step.settle_s if early_miss else after
             early = settle_s >= step.settle_s
-            began, elapsed = d.samples, 0.0
+            began, elapsed = sent, (d.samples - sent) / d.fs
         self.gains.remember(f, d.drive, a)           # landed: fit meanwhile (while measuring)
         later = self.plan[step.index + 1:]
         self.gains.start_fit(later[0].frequency_hz if later else None)

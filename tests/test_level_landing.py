@@ -262,10 +262,11 @@ def test_a_large_raise_after_a_frequency_change_is_made_from_a_lowered_drive(tmp
     assert all(abs(s.level_error_fraction) <= 0.01 for s in (first, second))
 
 
-def run_with_a_surprise(tmp_path, options: EngineOptions):
+def run_with_a_surprise(tmp_path, options: EngineOptions, surprise: float = 1.015,
+                        rig: FakeRig | None = None):
     """The jump protocol's first seven steps on the fake rig, whose plant needs 1.5 % more
-    drive at 7.5 Hz than the predictor's own form there (a local shape the model misses):
-    (rig, sink, SessionEnded)."""
+    drive at 7.5 Hz (``surprise``) than the predictor's own form there (a local shape the
+    model misses): (rig, sink, SessionEnded)."""
     tmp_path.mkdir(parents=True, exist_ok=True)
     path = tmp_path / "protocol.toml"
     path.write_text(textwrap.dedent(PROTOCOL).replace(
@@ -274,8 +275,8 @@ def run_with_a_surprise(tmp_path, options: EngineOptions):
         "[settle]\ncycles = 5\nseconds = 0.5", "[settle]\ncycles = 15\nseconds = 2.0"))
     prot = load_protocol(path)
     plan = make_plan(prot)
-    rig = FakeRig(gain=lambda f: plant_gain(f) * (1.015 if abs(f - 7.5) < 1e-9 else 1.0),
-                  t=default_t, noise=0.002)
+    rig = rig or FakeRig(t=default_t, noise=0.002)
+    rig.gain = lambda f: plant_gain(f) * (surprise if abs(f - 7.5) < 1e-9 else 1.0)
     sink = ListSink()
     st = R.SessionStarted("s1", prot.name, "2026-01-01T00:00:00+00:00", "0", 1000.0, "", "", "",
                           {}, tuple(s.to_dict() for s in plan))
@@ -468,3 +469,47 @@ def test_a_glides_settle_counts_from_its_frequency_change_with_the_raise_inside_
         assert abs(s.level_error_fraction) <= 0.01
         inside += start - raised < s.settle_s - 0.05
     assert inside >= 3                                # the raise was inside the settle
+
+
+def test_an_updates_own_settle_counts_from_its_start_with_its_ramp_inside_it(tmp_path):
+    """A gross miss early in the settle (the plant needs 25 % more drive at 7.5 Hz than
+    predicted): the update's own settle (``Settle.resettle_s``, the fraction of the step's
+    settle that a change of 25 % needs) counts from the update's start, its ramp inside it, as
+    a glide's counts from its frequency change; never shorter than the short settle and a fit
+    after the ramp's end. Command times and ramp ends on the fake rig, as it ran."""
+    rig = FakeRig(t=default_t, noise=0.002)
+    ex = rig.exciter
+    volts: list[tuple[float, float]] = []            # (rig s, V) of each VOLT command
+    ramp_ends: list[float] = []
+    set_amplitude, advance = ex.set_amplitude, ex.advance
+
+    def logged_amplitude(v):
+        volts.append((rig.t, float(v)))
+        set_amplitude(v)
+
+    def watched_advance(dt):
+        was = ex.actual
+        advance(dt)
+        if ex.on and was != ex.actual and ex.actual == ex.target:
+            ramp_ends.append(rig.t)
+    ex.set_amplitude, ex.advance = logged_amplitude, watched_advance
+    _rig, sink, end = run_with_a_surprise(tmp_path, EngineOptions(), surprise=1.25, rig=rig)
+    assert end.status == "completed", end.reason
+    step = [s for s in sink.of(R.StepResult) if s.frequency_hz == 7.5][0]
+    began = [e.rig_time_s for e in sink.of(R.Event) if e.kind == "step"
+             and e.data.get("frequency_hz") == 7.5][0]
+    said = [e for e in sink.of(R.Event) if e.kind == "level" and e.rig_time_s >= began]
+    assert step.level_updates == 1 and "early in the settle" in said[0].message
+    start, opt, f = step.first_sample / 1000.0, EngineOptions(), 7.5
+    update_at = said[0].rig_time_s
+    sent = min(t for t, v in volts if t >= update_at - 1e-9)   # the update's first command
+    ended = max(t for t in ramp_ends if t <= start)
+    assert sent < ended < start
+    short = max(opt.level_settle_cycles / f, opt.level_settle_s)
+    fit = max(opt.level_fit_cycles / f, opt.level_fit_s)
+    own = math.log(100 * 0.25) / math.log(100) * step.settle_s     # resettle_s of a 25 % raise
+    ramp = ended - sent
+    assert start - ended >= short + fit - 0.011
+    assert start - sent <= max(own, ramp + short + fit) + 0.11, (start - sent, own, ramp)
+    assert start - sent < ramp + own - 0.2                          # not own after the ramp
+    assert abs(step.level_error_fraction) <= 0.01
