@@ -54,7 +54,7 @@ from lab.version import VERSION
 from lab.view import open_view, sweep_request
 from model import resolve_subject
 from protocols import records as R
-from protocols.engine import EngineOptions, SweepEngine, utc_now
+from protocols.engine import EngineOptions, SweepEngine, model_predictions, utc_now
 from protocols.exposure import ExposureCheck, check_exposure, combine_today
 from protocols.plan import predicted_exposure
 from protocols.spec import check_against_rig
@@ -294,10 +294,8 @@ def _run(opt, inp, cfg, speed, exposure_before, warning, out, err, sim, folder, 
         # the live view gets each ~20 ms of a block as it is read (lab.live_preview)
         engine_rig = live_preview(rig, view.sink, speed, options.block_s)
         engine = SweepEngine(engine_rig, inp.plan, sinks, protocol=inp.protocol,
-                             predict=lambda f: complex(model.transmissibility(f, to="H")),
-                             loading=model.apparent_mass_kg,
-                             started=started, options=options, operator=operator,
-                             exposure_before=exposure_before)
+                             **model_predictions(model), started=started, options=options,
+                             operator=operator, exposure_before=exposure_before)
         if warning:
             engine.startup_warnings.append(f"exposure: {warning}")
         if rig.exciter.enable_line == "none":

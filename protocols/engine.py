@@ -23,7 +23,7 @@ Units: SI (m/s² peak, V peak, Hz, s).
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 from daq.errors import DaqError
 from protocols import records as R
@@ -57,6 +57,15 @@ def platform_prior(cal: EnginePlatform | None) -> PlatformPrior | None:
                          cal.force_per_volt_N, cal.relative_uncertainty)
 
 
+def model_predictions(model: Any) -> dict[str, Any]:
+    """What the engine takes of the predicting model (``model.BodyModel``), as keyword arguments
+    of :class:`SweepEngine`: ``predict`` (head/feet transmissibility), ``loading`` (apparent mass
+    at the feet, kg) and ``modes`` (poles and residues of head and feet force), so the session
+    and the tests' harness compose it alike."""
+    return {"predict": lambda f: complex(model.transmissibility(f, to="H")),
+            "loading": model.apparent_mass_kg, "modes": model.modes(("H", "force"))}
+
+
 class SweepEngine:
     """Run ``plan[started.first_step_index:]`` on ``rig``, emitting records to ``sinks``.
 
@@ -65,6 +74,9 @@ class SweepEngine:
     ``loading(f_hz) -> complex``: its apparent mass at the feet, kg (how the subject loads the
     platform; the level control predicts each step's drive with it, and with the rig's
     empty-platform calibration, ``rig.config.platform``, where the rig file gives one);
+    ``modes``: its modes (``BodyModel.modes(("H", "force"))``), with which the level control
+    fits the subject's own modes to the measured head/feet transmissibilities and predicts the
+    drive from those (``platform_gain.PlatformGain``);
     ``started``: the SessionStarted record to emit (``rig_identity`` is filled in here);
     ``exposure_before``: today's earlier exposure of this subject as (A(8) m/s², VDV m/s^1.75)
     (``protocols.exposure.combine_today``); ``estimate``: the step estimator
@@ -77,7 +89,7 @@ class SweepEngine:
                  operator: Operator | None = None,
                  exposure_before: tuple[float, float] = (0.0, 0.0),
                  estimate: Estimator = estimate_step,
-                 loading: Callable[[float], complex] | None = None):
+                 loading: Callable[[float], complex] | None = None, modes: Any = None):
         self.rig, self.ex, self.acq = rig, rig.exciter, rig.acquisition
         self.plan, self.protocol = tuple(plan), protocol
         self.started, self.opt = started, options
@@ -100,7 +112,7 @@ class SweepEngine:
         self.level = LevelLoop(self.drive, options, protocol.limits, self.max_drive)
         self.steps = StepRunner(self.drive, self.level, self.emitter, self.exposure, self.plan,
                                 self.first, predict, estimate, options, self.max_drive,
-                                loading, platform_prior(rig.config.platform),
+                                loading, platform_prior(rig.config.platform), modes=modes,
                                 may_premove=lambda: not (self.pause.is_set()
                                                          or self.stop_request.is_set()),
                                 on_move=self._start_window)

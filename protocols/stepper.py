@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -78,14 +78,14 @@ class StepRunner:
                  plan: Sequence[Step], first: int, predict: Callable[[float], complex],
                  estimate: Estimator, options: EngineOptions, max_drive_v_peak: float,
                  loading: Callable[[float], complex] | None = None,
-                 platform: PlatformPrior | None = None,
+                 platform: PlatformPrior | None = None, modes: Any = None,
                  may_premove: Callable[[], bool] = lambda: True,
                  on_move: Callable[[Step], None] = lambda step: None):
         self.drive, self.level, self.emitter, self.exposure = drive, level, emitter, exposure
         self.plan, self.first, self.predict = tuple(plan), int(first), predict
         self.estimate_fn, self.opt = estimate, options
         self.max_drive_v_peak = float(max_drive_v_peak)
-        self.gains = PlatformGain(loading, platform=platform)
+        self.gains = PlatformGain(loading, platform=platform, modes=modes)
         self.settle = Settle(drive, options, level.limits)
         self.results: list[R.StepResult] = []
         self._motion_mark = 0.0           # motion time (s) at the end of the last step's window

@@ -324,3 +324,22 @@ def test_a_recording_that_fails_while_moving_on_records_the_step_nowhere():
     assert end.status == "aborted" and "RecordingFault" in end.reason, end.reason
     assert len(shown.of(R.StepResult)) == disk.steps == 1
     assert not rig.exciter.on and rig.exciter.actual == 0.0
+
+
+def test_the_engine_takes_the_predicting_models_transmissibility_loading_and_modes():
+    """protocols.engine.model_predictions: what the session (and the tests' harness) give the
+    engine of the predicting model: its head/feet transmissibility, its apparent mass and its
+    modes (head and feet force), with which the drive is predicted from the subject's own
+    modes fitted to the measured transmissibilities."""
+    from model import build_model, load_subject, resolve_subject
+    from protocols.engine import model_predictions
+    from protocols.platform_gain import UNKNOWN
+    body = build_model(load_subject(resolve_subject("us-50th-male")))
+    kw = model_predictions(body)
+    assert set(kw) == {"predict", "loading", "modes"}
+    assert kw["predict"](6.0) == pytest.approx(complex(body.transmissibility(6.0, to="H")))
+    assert kw["loading"](6.0) == pytest.approx(complex(body.apparent_mass_kg(6.0)))
+    modes = kw["modes"]
+    assert modes.residues.shape[0] == 2 and modes.poles_rad_s.size == modes.residues.shape[1]
+    eng, _rig, _sink = make_engine(**kw)
+    assert eng.steps.gains.predict(6.0) == (None, UNKNOWN)     # nothing measured yet
