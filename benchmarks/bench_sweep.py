@@ -178,7 +178,8 @@ def report(rec, a, wall: float, sim_subject: str, said: str = "") -> None:
     base = max(settled + measured, 1e-9)
     ramps = ramp_floor_s(rec, opt.ramp_cycles)
     moved = ramp_floor_s(rec, opt.ramp_cycles, opt)
-    print(f"floor of the ramps (exact predictions, no update), under the {opt.ramp_cycles:g}-cycle "
+    print(f"floor of the motion beyond settle + measure (exact predictions, no update; a raise "
+          f"after a change inside the settle), under the {opt.ramp_cycles:g}-cycle "
           f"slew rule alone (straight glides between the steps' drives): {ramps:.1f} s; under the "
           f"engine's move rules as well (the dip before a change, the slow end of a raise, the "
           f"switch from a lowered drive, that keep the level within the tolerance on the way): "
@@ -195,21 +196,25 @@ def report(rec, a, wall: float, sim_subject: str, said: str = "") -> None:
 
 
 def ramp_floor_s(rec, cycles: float, rules: EngineOptions | None = None) -> float:
-    """The least ramp time (s of motion) of a recording's steps with every step's drive
-    predicted exactly (the drive its level needed: drive x target / feet) and no update: step
-    1's ramp in from 0, a move between consecutive steps, a ramp out and in around each rest,
-    and the last ramp out; block granularity and the loop check are not in it. Under the slew
-    rule alone (``rules`` None: a change by a fraction x of the larger drive takes x
-    ``cycles`` cycles; a decrease at the old frequency before the change, an increase at the
-    new one after it), or under the engine's move rules too (``rules``: ``protocols.drive``'s
-    ``move_to`` and ``set_drive``: before a frequency change the drive goes to ``glide_dip``
-    below the new drive (deeper at high frequencies, ``change_ring_s``), to at most ``switch_fraction`` x the old one where the new needs more
-    than ``switch_raise`` more, a raise's last ``glide_dip`` at 1/``final_slew_factor`` of the
-    slew; a jump beyond ``jump_ratio`` at zero drive)."""
+    """The least motion (s) of a recording's steps beyond their settle and measurement, with
+    every step's drive predicted exactly (the drive its level needed: drive x target / feet)
+    and no update: a lowering before a frequency change (at the old frequency) counts whole;
+    a raise after it, and a ramp in from 0 (the first step, after a rest), is inside the
+    step's settle (``protocols.settle.Settle.run``: the settle counts from the frequency change)
+    and counts only where it and the short settle and one level fit after it are longer than
+    the settle; a ramp out before a rest, and the last one, count whole. Block granularity and
+    the loop check are not in it. Under the slew rule alone (``rules`` None: a change by a
+    fraction x of the larger drive takes x ``cycles`` cycles; a decrease at the old frequency
+    before the change, an increase at the new one after it), or under the engine's move rules
+    too (``rules``: ``protocols.drive``'s ``move_to`` and ``set_drive``: before a frequency
+    change the drive goes to ``change_drive_v``, a raise's last ``glide_dip`` at
+    1/``final_slew_factor`` of the slew; a jump beyond ``jump_ratio`` at zero drive)."""
     st = rec.steps
     need = st["drive_v_peak"] * st["target_m_s2_peak"] / st["feet_m_s2_peak"]
     f = st["frequency_hz"]
+    settle = st["settle_s"]
     rest = [float(rec.plan[int(i)].get("rest_before_s", 0.0)) for i in st["index"]]
+    opt = rules or EngineOptions()
 
     def ramp(v0: float, v1: float, fr: float, slow: float = 1.0) -> float:
         top = max(v0, v1)
@@ -222,16 +227,21 @@ def ramp_floor_s(rec, cycles: float, rules: EngineOptions | None = None) -> floa
         t = ramp(v0, low, fr) if low > v0 else 0.0
         return t + ramp(max(v0, low), v1, fr, rules.final_slew_factor)
 
-    total = rise(0.0, need[0], f[0])
+    def beyond_settle(raise_s: float, i: int) -> float:            # a raise inside the settle
+        fr = f[i]
+        least = (max(opt.level_settle_cycles / fr, opt.level_settle_s)
+                 + max(opt.level_fit_cycles / fr, opt.level_fit_s))
+        return max(0.0, raise_s + min(least, settle[i]) - settle[i]) if raise_s > 0 else 0.0
+
+    total = beyond_settle(rise(0.0, need[0], f[0]), 0)
     for i in range(1, len(st)):
         v0, v1 = need[i - 1], need[i]
         if rest[i] > 0:
-            total += ramp(v0, 0.0, f[i - 1]) + rise(0.0, v1, f[i])
-        elif rules is None:
-            total += ramp(v0, v1, f[i - 1] if v1 < v0 else f[i])
-        else:
-            low = change_drive_v(rules, f[i - 1], f[i], v0, v1)
-            total += ramp(v0, low, f[i - 1]) + (rise(low, v1, f[i]) if v1 > low else 0.0)
+            total += ramp(v0, 0.0, f[i - 1]) + beyond_settle(rise(0.0, v1, f[i]), i)
+            continue
+        low = v1 if rules is None else change_drive_v(rules, f[i - 1], f[i], v0, v1)
+        low = min(low, v0)
+        total += ramp(v0, low, f[i - 1]) + beyond_settle(rise(low, v1, f[i]) if v1 > low else 0.0, i)
     return float(total + ramp(need[-1], 0.0, f[-1]))
 
 
