@@ -46,13 +46,24 @@ model's modes are given, each fit first fits the subject's mode frequencies, dam
 residues to the head/feet transmissibilities measured so far (complex, accurate to ~0.03 %),
 and ``M_app`` is then the apparent mass those modes give; ``μ``, ``λ`` take up the rest.
 Offline, in-50th-male on the us-50th-male model: 22 -> 33 of 37 steps within 0.8 %, 13 -> 29
-land (its resonance at 6-10 Hz, missed by 2-6 % with the model's modes, within 0.8 %).
+land (its resonance at 6-10 Hz, missed by 2-6 % with the model's modes, within 0.8 %; with
+the platform's constants held, below, 34 and 30). What is left: the subject's mass
+distribution (each mode's force residue: in-50th-male's are 0.75-0.93 of the model's, mode by
+mode, and that of its 27.45 Hz mode 17 degrees off in phase), which the head's T does not tell;
+``μ`` takes it up locally (25 Hz +1.7 %, then 28 Hz +1.1 %).
 
 **Fit** (in a background thread, :meth:`PlatformGain.start_fit`): least squares on ln |V/a|,
 each point ± ``SIGMA_POINT`` and weighted toward the next step's frequency
 (exp(-½ (octaves / ``LOCAL_OCTAVES``)²): where the form cannot follow a subject unlike the
 model everywhere it follows it near the next prediction), plus the prior; the parameters'
-covariance from the Jacobian. A prediction is the nearest point's measured value times the
+covariance from the Jacobian. The platform's own constants ``s``, ``M``, ``k``, ``c`` are the
+same at every frequency: from ``GLOBAL_MIN`` points on, the weak fit toward a frequency holds
+them at a fit of all the points (unweighted), within its standard deviations (scaled up by
+its chi-square per degree of freedom where above 1), so the few points near the next step
+do not have to tell the platform from the subject (offline, in-50th-male: 33 -> 34 of 37
+steps within 0.8 %, 29 -> 30 land; at 9 Hz, where the local fit's ``M`` and ``μ`` trade off,
+u 3.3 -> 3.1 % and the miss +0.2 -> +0.6 %, which the glide below then lands). A prediction is
+the nearest point's measured value times the
 form's ratio between the two frequencies (the residual of a real plant, e.g. amplifier
 compression and the drive's sample hold, varies slowly), and ``TREND`` (half) of the
 residual's slope over the two nearest points extrapolated (offline, in-50th-male on the
@@ -140,6 +151,8 @@ PHI_LAST = 3              # local sd predicted for them, within PHI_MIN..PHI_MAX
 PHI_MIN, PHI_MAX = 0.02, 10.0   # any miss is known)
 PHI_N = 2                 # φ < 1 only from at least this many misses nearby
 SDL_FLOOR = 0.005         # a miss is counted in units of at least this local sd
+GLOBAL_PLATFORM = True    # the weak fit toward a frequency holds s, M, k, c at the fit of all
+GLOBAL_MIN = 6            # the points (from this many), within its sd
 TREND = 0.5               # share of the residual's slope over the last two points extrapolated
 
 _NAMES = ("ln_s", "M", "k", "c", "mu", "ln_lambda")
@@ -331,7 +344,12 @@ class PlatformGain:
         mass = None
         if self._subject is not None and heads:
             mass = self._subject.response(self._grid, self._subject.fit(heads))[1]
-        weak = self._fitted_to(points, toward_hz, False, mass=mass)
+        held = None             # the platform's constants are those of all the points
+        if GLOBAL_PLATFORM and toward_hz is not None and len(points) >= GLOBAL_MIN:
+            g = self._fitted_to(points, None, False, remember=False, mass=mass)
+            spread = max(1.0, math.sqrt(g.chi2 / max(1, len(points) - 6)))
+            held = (g.q[:4], spread * np.sqrt(np.diag(g.cov)[:4]) + 1e-3)
+        weak = self._fitted_to(points, toward_hz, False, mass=mass, held_platform=held)
         fit = weak
         if self.trusting:
             tight = self._fitted_to(points, toward_hz, True, mass=mass)
@@ -483,7 +501,7 @@ class PlatformGain:
 
     def _fitted_to(self, points: dict[float, float], toward_hz: float | None = None,
                    tight: bool = False, remember: bool = True,
-                   mass: np.ndarray | None = None) -> _Fit:
+                   mass: np.ndarray | None = None, held_platform=None) -> _Fit:
         """Least squares on ln |V/a| over ``points`` (each SIGMA_POINT, weighted toward
         ``toward_hz``) and the prior (``tight``: the calibration held to its stated
         uncertainty, else weakly); the covariance from the Jacobian."""
@@ -493,6 +511,9 @@ class PlatformGain:
              np.exp(-0.5 * (np.log2(fs / toward_hz) / LOCAL_OCTAVES) ** 2) + 1e-3)
         sw = np.sqrt(w) / SIGMA_POINT
         q0, sd0 = self._priors[tight]
+        if held_platform is not None:
+            q0, sd0 = q0.copy(), sd0.copy()
+            q0[:4], sd0[:4] = held_platform
         held = np.isfinite(sd0)
 
         def residual(q: np.ndarray) -> np.ndarray:

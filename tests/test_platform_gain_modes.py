@@ -55,9 +55,10 @@ def test_the_whole_body_mode_is_found_from_points_below_it(us_modes):
 
 def test_the_measured_modes_land_a_subject_unlike_the_model():
     """in-50th-male on the us-50th-male model: with the apparent mass of the modes fitted to
-    the measured T, >= 85 % of the standard protocol's steps are predicted within 0.8 % and
-    >= 75 % land (with the model's own modes 59 % and 35 %: its resonance at 6-10 Hz missed
-    by 2-6 %, here each of them within 0.8 %), no first drive above the tolerance, u honest."""
+    the measured T, >= 90 % of the standard protocol's steps are predicted within 0.8 % and
+    >= 80 % land (30/37; with the model's own modes 59 % and 35 %: its resonance at 6-10 Hz
+    missed by 2-6 %, here each of them within 0.8 %), no first drive above the tolerance, u
+    honest."""
     rows, fit_ms = bench.run_case("in-50th-male", RIGHT)
     s = bench.summarise("", rows, fit_ms, TOL, show=False)
     bench.MODAL = False
@@ -65,9 +66,21 @@ def test_the_measured_modes_land_a_subject_unlike_the_model():
         old = bench.summarise("", *bench.run_case("in-50th-male", RIGHT), TOL, show=False)
     finally:
         bench.MODAL = True
-    assert s["within08"] >= 0.85 and s["lands"] >= 0.75, (s["within08"], s["lands"])
+    assert s["within08"] >= 0.9 and s["lands"] * len(rows) >= 30, (s["within08"], s["lands"])
     assert s["over"] == 0 and s["dishonest"] == 0
     assert old["within08"] < 0.7 and s["lands"] > old["lands"] + 0.3
     resonance = [abs(e) for r, e in zip(rows, s["errors"]) if 6.5 <= r[0] <= 10.0]
     old_resonance = [abs(e) for r, e in zip(rows, old["errors"]) if 6.5 <= r[0] <= 10.0]
     assert max(resonance) <= 0.008 < max(old_resonance), (resonance, old_resonance)
+
+
+def test_the_platform_held_at_all_the_points_lands_one_more(monkeypatch):
+    """The platform's constants held at the fit of all the points (GLOBAL_PLATFORM): for
+    in-50th-male one step more lands (9 Hz, where the local fit alone trades the platform's
+    mass against the subject's), none passes the tolerance, u stays honest."""
+    import protocols.platform_gain as pg_module
+    held = bench.summarise("", *bench.run_case("in-50th-male", RIGHT), TOL, show=False)
+    monkeypatch.setattr(pg_module, "GLOBAL_PLATFORM", False)
+    local = bench.summarise("", *bench.run_case("in-50th-male", RIGHT), TOL, show=False)
+    assert held["lands"] > local["lands"], (held["lands"], local["lands"])
+    assert held["over"] == 0 and held["dishonest"] == 0
