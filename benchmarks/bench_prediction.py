@@ -116,9 +116,11 @@ def platform_prior(params: RigParams, off=(1.0, 1.0, 1.0, 1.0), rel=CLAIM) -> Pl
 
 
 def replay(plant: TruePlant, mass, freqs, target, tol, loop_hz, prior, noise=0.0, seed=0,
-           modes=None):
+           modes=None, settle_error=0.0):
     """Per step (f, predicted, true, u, source), and the fit times (ms), as the step runner
-    feeds the predictor; ``noise``: relative sd of each measured feet level (seeded)."""
+    feeds the predictor; ``noise``: relative sd of each measured feet level (seeded);
+    ``settle_error``: relative sd of the settle's level (remembered first, the fit toward the
+    next step starts from it) against the measurement's (remembered after it)."""
     rng = np.random.default_rng(seed)
 
     def measured(a: float) -> float:
@@ -145,7 +147,7 @@ def replay(plant: TruePlant, mass, freqs, target, tol, loop_hz, prior, noise=0.0
             g = float("nan")
         rows.append((f, g, true, u, source + ("*" if pg.last_trusted else "")))
         a = measured(target)
-        pg.remember(f, v, a)
+        pg.remember(f, v, a * (1.0 + settle_error * rng.standard_normal()))
         t0 = time.perf_counter()
         pg.start_fit(freqs[i + 1] if i + 1 < len(freqs) else None)
         pg.wait_fit(30.0)
@@ -205,16 +207,18 @@ def standard_case():
     return freqs, prot.level_m_s2_peak, prot.level_tolerance, predicting
 
 
-def run_case(subject, prior: PlatformPrior | None, loop_check: str = "rule", noise: float = 0.0):
+def run_case(subject, prior: PlatformPrior | None, loop_check: str = "rule", noise: float = 0.0,
+             settle_error: float = 0.0):
     """Replay one rig subject on the standard protocol, the loop check where the step runner
     makes it (``"rule"``: ``safety.loop_check_frequency``, then the first step's probe) or at
     the first step's frequency (``"first"``: that step is then left out of the figures):
-    ``noise``: relative sd of each measured level. (rows, fit times ms), see :func:`summarise`."""
+    ``noise``: relative sd of each measured level; ``settle_error``: of the settle's level
+    against it. (rows, fit times ms), see :func:`summarise`."""
     freqs, target, tol, predicting = standard_case()
     loop_hz = freqs[0] if loop_check == "first" else loop_check_frequency(
         freqs, lambda f: complex(predicting.transmissibility(f, to="H")))
     rows, fit_ms = replay(TruePlant(subject), predicting.apparent_mass_kg, freqs, target, tol,
-                          loop_hz, prior, noise,
+                          loop_hz, prior, noise, settle_error=settle_error,
                           modes=predicting.modes(("H", "force")) if MODAL else None)
     if loop_hz == freqs[0]:           # the first step is where the loop check measured
         rows = rows[1:]
@@ -232,6 +236,9 @@ def main(argv=None) -> int:
     ap.add_argument("--subject", action="append", help="only these rig subjects (labels)")
     ap.add_argument("--noise", type=float, default=0.0,
                     help="relative sd of each measured feet level (e.g. 0.001; default 0)")
+    ap.add_argument("--settle-error", type=float, default=0.0,
+                    help="relative sd of the settle's level against the measurement's "
+                         "(remembered first, e.g. 0.003 as on the simulated rig; default 0)")
     args = ap.parse_args(argv)
     freqs, target, tol, predicting = standard_case()
     loop_hz = freqs[0] if args.loop_check == "first" else loop_check_frequency(
@@ -248,7 +255,8 @@ def main(argv=None) -> int:
         for case, prior in (("calibration right", platform_prior(params)),
                             ("calibration off 20 %", platform_prior(params, OFF)),
                             ("no calibration", None)):
-            rows, fit_ms = run_case(subject, prior, args.loop_check, args.noise)
+            rows, fit_ms = run_case(subject, prior, args.loop_check, args.noise,
+                                    args.settle_error)
             summarise(f"rig {label}, {case}:", rows, fit_ms, tol, args.verbose)
     return 0
 

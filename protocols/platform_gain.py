@@ -68,7 +68,12 @@ form's ratio between the two frequencies (the residual of a real plant, e.g. amp
 compression and the drive's sample hold, varies slowly), and ``TREND`` (half) of the
 residual's slope over the two nearest points extrapolated (offline, in-50th-male on the
 us-50th-male model: 19 -> 22 of 37 steps within 0.8 %, in-subject-mj 15 -> 19; a full slope
-overshoots the residual's waves).
+overshoots the residual's waves). A point remembered again more than ``REFIT_CHANGE`` off
+(the step runner remembers the settle's level first, the fit toward the next step starting
+from it, and the measurement's after it: on the simulated rig they differ by up to 0.4 % at
+3 and 5.5 Hz, which near the resonance moved the next prediction by up to 4x as much) is
+fitted again at once (offline, settle levels 0.3 % off: in-50th-male 28 -> 30 of 37 land, as
+with exact ones).
 
 **Uncertainty** ``u`` (a fraction, meant to bound the miss: the step runner glides to the
 prediction only when ``u`` is small and sizes its approach so that a miss within ``u`` never
@@ -153,6 +158,7 @@ PHI_N = 2                 # φ < 1 only from at least this many misses nearby
 SDL_FLOOR = 0.005         # a miss is counted in units of at least this local sd
 GLOBAL_PLATFORM = True    # the weak fit toward a frequency holds s, M, k, c at the fit of all
 GLOBAL_MIN = 6            # the points (from this many), within its sd
+REFIT_CHANGE = 0.001      # a point remembered again this much off: the fit is made again
 TREND = 0.5               # share of the residual's slope over the last two points extrapolated
 
 _NAMES = ("ln_s", "M", "k", "c", "mu", "ln_lambda")
@@ -237,6 +243,10 @@ class PlatformGain:
         self.last_trusted = False                # the last prediction held the calibration
         self._last_q: dict[bool, np.ndarray] = {}
         self._worker: threading.Thread | None = None
+        self._lock = threading.Lock()
+        self._running = self._redo = False       # a fit runs / is asked again meanwhile
+        self._toward: float | None = None        # what the last fit asked for was toward
+        self._heads_next: dict[float, complex] = {}   # ... and the T it was to fit
         self.chi2 = 0.0                          # of the last test of the calibration
 
     def _prior(self, floor: float) -> tuple[np.ndarray, np.ndarray]:
@@ -275,11 +285,17 @@ class PlatformGain:
         fit before predicting)."""
         if not (feet_m_s2_peak > 0 and drive_v_peak > 0):
             return
+        before = self.memory.points.get(float(frequency_hz))
         self.memory.remember(frequency_hz, drive_v_peak, feet_m_s2_peak)
         if transmissibility is not None and phase_deg is not None and transmissibility > 0:
             self.heads[float(frequency_hz)] = complex(transmissibility * np.exp(
                 1j * np.radians(phase_deg)))
         self.probes.pop(float(frequency_hz), None)       # a converged step replaces a probe
+        if (before is not None and self._fit is not None
+                and abs(drive_v_peak / feet_m_s2_peak / before - 1.0) > REFIT_CHANGE):
+            # the settle's level, measured better: fit again (to the transmissibilities the last
+            # fit had: one step's T more so early moves the modes it cannot see yet, offline)
+            self.start_fit(self._toward, self._heads_next)
         if self._fit is None and self.platform is not None:   # the first point (the loop check)
             self.start_fit(frequency_hz)
         self._test_claim(float(frequency_hz), drive_v_peak / feet_m_s2_peak)
@@ -315,20 +331,37 @@ class PlatformGain:
             self._realised(float(frequency_hz), predicted / (drive_v_peak / feet_m_s2_peak) - 1.0)
 
     # ------------------------------------------------------------------ fitting in the background
-    def start_fit(self, toward_hz: float | None = None) -> None:
+    def start_fit(self, toward_hz: float | None = None,
+                  heads: dict[float, complex] | None = None) -> None:
         """Fit the physical form to the points known now in a background thread (the engine
         keeps reading blocks and polling the controller, whose watchdog must hear from it,
         meanwhile). :meth:`predict` uses the newest finished fit; the nearest point's own
         value always comes from the points as they are then. ``toward_hz``: the frequency to be
         predicted next (the next step): the points near it weigh more (``LOCAL_OCTAVES``), so
-        a subject unlike the model is fitted where it matters."""
-        if self._mass is None or len(self.memory.points) < self._min_points() or self.fitting():
+        a subject unlike the model is fitted where it matters. ``heads``: the measured
+        transmissibilities to fit the subject's modes to (default: all known now). Asked while
+        a fit runs, the worker fits again once it ends, to the points then."""
+        if self._mass is None or len(self.memory.points) < self._min_points():
             return
-        points = dict(self.memory.points)
-        self._worker = threading.Thread(target=self._fit_now,
-                                        args=(points, toward_hz, dict(self.heads)),
-                                        daemon=True, name="platform-gain-fit")
+        with self._lock:
+            self._toward = toward_hz
+            self._heads_next = dict(self.heads) if heads is None else heads
+            if self._running:         # once it ends the worker fits again, to the points then
+                self._redo = True
+                return
+            self._running = True
+        self._worker = threading.Thread(target=self._work, daemon=True, name="platform-gain-fit")
         self._worker.start()
+
+    def _work(self) -> None:
+        """The background fit, again as long as it was asked again meanwhile."""
+        while True:
+            self._fit_now(dict(self.memory.points), self._toward, self._heads_next)
+            with self._lock:
+                if not self._redo:
+                    self._running = False
+                    return
+                self._redo = False
 
     def fitting(self) -> bool:
         """True while a background fit runs (wait for it, reading blocks, before predicting)."""

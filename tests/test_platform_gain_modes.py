@@ -84,3 +84,21 @@ def test_the_platform_held_at_all_the_points_lands_one_more(monkeypatch):
     local = bench.summarise("", *bench.run_case("in-50th-male", RIGHT), TOL, show=False)
     assert held["lands"] > local["lands"], (held["lands"], local["lands"])
     assert held["over"] == 0 and held["dishonest"] == 0
+
+
+def test_a_settle_level_measured_better_is_fitted_again(monkeypatch):
+    """The step runner remembers a step's settle level first (the fit toward the next step
+    starts from it) and the measurement's after it; near a resonance a settle level 0.3 % off
+    (as on the simulated rig at 3 and 5.5 Hz) moves the next prediction by up to 4x as much,
+    so a point remembered again more than REFIT_CHANGE off is fitted again: in-50th-male with
+    settle levels off by 0.3 % (sd) lands as many steps as with exact ones, and more than
+    without the refit."""
+    import protocols.platform_gain as pg_module
+    exact = bench.summarise("", *bench.run_case("in-50th-male", RIGHT), TOL, show=False)
+    off = bench.summarise("", *bench.run_case("in-50th-male", RIGHT, settle_error=0.003), TOL,
+                          show=False)
+    assert off["lands"] >= exact["lands"] and off["over"] == 0, (off["lands"], exact["lands"])
+    monkeypatch.setattr(pg_module, "REFIT_CHANGE", float("inf"))
+    stale = bench.summarise("", *bench.run_case("in-50th-male", RIGHT, settle_error=0.003), TOL,
+                            show=False)
+    assert stale["lands"] < off["lands"], (stale["lands"], off["lands"])
