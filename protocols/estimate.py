@@ -211,6 +211,30 @@ def fit_with_ring(x: np.ndarray, fs: float, f: float) -> RingFit:
                    float(np.sqrt(np.mean(r ** 2))))
 
 
+def fit_with_known_ring(x: np.ndarray, fs: float, f: float, ring_hz: float,
+                        ring_decay_per_s: float) -> float:
+    """The amplitude (m/s² peak) of the sine at ``f`` Hz in ``x`` (m/s², sampled at ``fs`` Hz,
+    NaN for lost samples) fitted beside a constant and the free ringing of a mode whose
+    frequency (``ring_hz``) and decay (``ring_decay_per_s``, 1/s) are known (measured before,
+    :func:`fit_with_ring`): linear least squares in the five amplitudes. Where the ringing is
+    that of the mode, the level is known from a few cycles right after a move: on the
+    simulated rig (the loaded platform's mode, 2.37 Hz, 1.08 /s; offline, the rig's own plant,
+    sensor noise at 40 dB) 2-4 cycles from the end of a move's raise gave the settled level
+    within 0.2 % at 2.5-5 Hz, where plain sine fits over them were off by up to 6 % (2.5 Hz).
+    A window of fewer than 20 finite samples gives nan."""
+    x = np.asarray(x, dtype=float)
+    k = np.flatnonzero(np.isfinite(x))
+    if k.size < 20:
+        return math.nan
+    y, t = x[k], k / fs
+    w, wr = 2.0 * math.pi * f, 2.0 * math.pi * ring_hz
+    e = np.exp(-ring_decay_per_s * t)
+    m = np.column_stack([np.cos(w * t), np.sin(w * t), np.ones_like(t),
+                         e * np.cos(wr * t), e * np.sin(wr * t)])
+    c, *_ = np.linalg.lstsq(m, y, rcond=None)
+    return float(math.hypot(c[0], c[1]))
+
+
 def wrap_deg(phase_deg: float) -> float:
     """An angle in degrees wrapped to (-180, 180]."""
     w = math.fmod(phase_deg, 360.0)

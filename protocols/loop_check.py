@@ -69,6 +69,8 @@ class LoopCheck:
         self.plan, self.first, self.predict, self.opt = tuple(plan), int(first), predict, options
         self.max_drive_v_peak = float(max_drive_v_peak)
         self._noise_rms = 0.0             # feet rms with the drive off, m/s² (run sets it)
+        self.ring: RingFit | None = None  # the ringing the probe's frequency change left
+                                          # (the loaded platform's mode), where it was fitted
 
     def run(self) -> None:
         """Small drive at one frequency: noise, then two drives; see safety.evaluate_loop_check.
@@ -131,6 +133,7 @@ class LoopCheck:
         self.level.check_new_frequency(f1, v, low, abs(complex(self.predict(f1))))
         self.drive.move_to(f1, v)
         a, fit_spread, ring = self._fit_probe(f1)
+        self.ring = ring
         self._check_probe_level(a)
         spread = max(fit_spread, 2.0 * self.level.noise_m_s2_peak / max(a, 1e-12))
         self.gains.remember_probe(f1, v, a, spread,

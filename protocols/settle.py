@@ -12,13 +12,15 @@ from typing import Any
 import numpy as np
 
 from protocols.drive import Drive
-from protocols.estimate import fit_amplitude, fit_with_ring, sine_fit, whole_cycles
+from protocols.estimate import (fit_amplitude, fit_with_known_ring, fit_with_ring, sine_fit,
+                                whole_cycles)
 from protocols.interfaces import Phase
 from protocols.level import LevelController
 from protocols.options import EngineOptions
 from protocols.plan import Step
 
 SMALL_UPDATE = 2.5    # an update within this x the tolerance: one level fit after it, no settle
+RING_BAND = 2.5       # a known ringing mode is fitted beside the level up to this x its frequency
 
 
 class Settle:
@@ -28,6 +30,26 @@ class Settle:
     def __init__(self, drive: Drive, options: EngineOptions, limits: Any):
         self.drive, self.opt, self.limits = drive, options, limits
         self.ringing = True       # the last early window drifted (a mode still rings) or none
+        self.ring: tuple[float, float] | None = None   # a known ringing mode (Hz, decay 1/s)
+
+    def windows(self, f: float) -> tuple[float, float]:
+        """(the short wait before a level fit, the fit's length), s, at ``f`` Hz: the level
+        loop's (``level_settle_cycles``, ``level_fit_cycles``), or where a ringing mode is known
+        (``ring``: the loaded platform's, from the loop check's probe) and ``f`` is within
+        ``RING_BAND`` x its frequency, ``ring_settle_cycles`` and ``ring_fit_cycles``: the
+        ringing is fitted beside the level (:meth:`fit_end`), so the fit need not wait for it
+        to decay (at 2.5 Hz on the simulated rig 2.8 s of level loop windows, 1.6 s so)."""
+        opt = self.opt
+        if self._ring_at(f) is not None:
+            return (max(opt.ring_settle_cycles / f, opt.level_settle_s),
+                    max(opt.ring_fit_cycles / f, opt.level_fit_s))
+        return (max(opt.level_settle_cycles / f, opt.level_settle_s),
+                max(opt.level_fit_cycles / f, opt.level_fit_s))
+
+    def _ring_at(self, f: float) -> tuple[float, float] | None:
+        if self.ring is None or not f <= RING_BAND * self.ring[0]:
+            return None
+        return self.ring
 
     def resettle_s(self, step: Step, change: float) -> float:
         """The settle after a small level update (relative drive change ``change``), s. A linear
@@ -42,14 +64,14 @@ class Settle:
         window drifted (``ringing``: a lightly damped mode still rings, and a fit right after
         the update sees it: in-50th-male at 2.5 Hz landed within the window and measured
         +1.21 %), at most the step's settle."""
-        opt, f = self.opt, step.frequency_hz
+        f = step.frequency_hz
         x = abs(change)
         if x >= 1.0:
             return step.settle_s
         fraction = max(0.0, math.log(100.0 * x) / math.log(100.0)) if x > 0 else 0.0
         small = x <= SMALL_UPDATE * step.tolerance and not self.ringing
-        short = 0.0 if small else max(opt.level_settle_cycles / f, opt.level_settle_s)
-        least = short + max(opt.level_fit_cycles / f, opt.level_fit_s)
+        short, fit_s = self.windows(f)
+        least = (0.0 if small else short) + fit_s
         return min(step.settle_s, max(least, fraction * step.settle_s))
 
     def run(self, step: Step, land: LevelController, check_early: bool,
@@ -71,8 +93,7 @@ class Settle:
         fit over the end of the settle (its later half, at least one fit) leaves out the level
         loop's short settle after the raise's end (the ring of its end, ``Drive.set_drive``)."""
         d, opt, f = self.drive, self.opt, step.frequency_hz
-        fit_s = max(opt.level_fit_cycles / f, opt.level_fit_s)
-        short = max(opt.level_settle_cycles / f, opt.level_settle_s)
+        short, fit_s = self.windows(f)
         parts: list[np.ndarray] = []
         total = step.settle_s if seconds is None else seconds
         left = total
@@ -88,7 +109,7 @@ class Settle:
             a = self.fit_end(feet, f, fit_s)
             drift = self._drift(feet, f, fit_s)
             self.ringing = drift is None or drift > opt.ring_drift
-            if drift is not None and self.ringing:
+            if drift is not None and self.ringing and self._ring_at(f) is None:
                 a = self._without_ringing(feet, f, a)
             if math.isfinite(a) and abs(land.error(a)) > self._early_miss(step, drift, change):
                 return a, True
@@ -162,8 +183,13 @@ class Settle:
         return min(gross, opt.land_fraction * tol + max(2.0 * drift, opt.early_margin * tol))
 
     def fit_end(self, feet: np.ndarray, f: float, seconds: float) -> float:
-        """Feet amplitude (m/s² peak) over the last whole cycles of the last ``seconds``."""
+        """Feet amplitude (m/s² peak) over the last whole cycles of the last ``seconds``; with
+        the known ringing mode beside it where :meth:`windows` says so
+        (``estimate.fit_with_known_ring``)."""
         n = min(len(feet), int(round(seconds * self.drive.fs)))
         if whole_cycles(n, self.drive.fs, f) == 0:
             return math.nan
+        ring = self._ring_at(f)
+        if ring is not None:
+            return fit_with_known_ring(feet[len(feet) - n:], self.drive.fs, f, *ring)
         return fit_amplitude(feet[len(feet) - n:], self.drive.fs, f)

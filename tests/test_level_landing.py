@@ -513,3 +513,36 @@ def test_an_updates_own_settle_counts_from_its_start_with_its_ramp_inside_it(tmp
     assert start - sent <= max(own, ramp + short + fit) + 0.11, (start - sent, own, ramp)
     assert start - sent < ramp + own - 0.2                          # not own after the ramp
     assert abs(step.level_error_fraction) <= 0.01
+
+
+def test_a_known_ringing_mode_is_fitted_beside_the_level_over_few_cycles():
+    """estimate.fit_with_known_ring: with the ringing mode's frequency and decay known (the
+    loop check's probe measures the loaded platform's), 3 cycles right after a move give the
+    level within 0.3 %, where a plain sine fit over them is off by more than 2 %; and a
+    settle near that mode waits and fits that much less (Settle.windows), the level loop's
+    windows beyond RING_BAND x its frequency."""
+    from types import SimpleNamespace
+
+    from protocols.estimate import fit_amplitude, fit_with_known_ring
+    from protocols.settle import RING_BAND, Settle
+    fs, f, level = 1000.0, 2.5, 2.942
+    ring_hz, decay = 2.37, 1.08
+    rng = np.random.default_rng(3)
+    t = np.arange(int(round(3 / f * fs))) / fs
+    x = (level * np.sin(2 * np.pi * f * t + 0.4)
+         + 0.6 * np.exp(-decay * t) * np.sin(2 * np.pi * ring_hz * t + 2.1)
+         + 0.02 + rng.normal(0, 0.02, t.size))
+    assert fit_with_known_ring(x, fs, f, ring_hz, decay) == pytest.approx(level, rel=0.003)
+    assert abs(fit_amplitude(x, fs, f) / level - 1) > 0.02
+    assert math.isnan(fit_with_known_ring(x[:10], fs, f, ring_hz, decay))
+    opt = EngineOptions()
+    settle = Settle(SimpleNamespace(fs=fs), opt, None)
+    plain = settle.windows(f)
+    assert plain == pytest.approx((opt.level_settle_cycles / f, opt.level_fit_cycles / f))
+    settle.ring = (ring_hz, decay)
+    assert settle.windows(f) == pytest.approx((opt.ring_settle_cycles / f, opt.ring_fit_cycles / f))
+    assert sum(settle.windows(f)) < 0.6 * sum(plain)
+    far = RING_BAND * ring_hz * 1.01
+    assert settle.windows(far) == pytest.approx((max(opt.level_settle_cycles / far, opt.level_settle_s),
+                                                 max(opt.level_fit_cycles / far, opt.level_fit_s)))
+    assert settle.fit_end(x, f, 3 / f) == pytest.approx(level, rel=0.003)

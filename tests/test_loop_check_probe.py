@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from protocols import records as R
+from protocols.options import EngineOptions
 from protocols.estimate import fit_amplitude
 from protocols.estimate import fit_with_ring
 
@@ -70,6 +71,13 @@ def test_the_probe_on_the_simulated_rig_is_short_and_right(tmp_path):
     assert 0.02 < probe["ring_damping_ratio"] < 0.2
     assert probe["uncertainty"] <= 0.01
     assert checks[1].rig_time_s - checks[0].rig_time_s <= 5.0
+    # the ringing it fitted (the loaded platform's mode) is the one the settles near it fit
+    # beside the level (Settle.windows): at 2 and 5 Hz, within 2.5 x its frequency
+    settle = out.engine.steps.settle
+    assert settle.ring == pytest.approx((probe["ring_frequency_hz"], probe["ring_decay_per_s"]))
+    opt = EngineOptions()
+    assert settle.windows(5.0) == pytest.approx((opt.ring_settle_cycles / 5.0,
+                                                 opt.ring_fit_cycles / 5.0))
     first = out.sink.of(R.StepResult)[0]
     assert first.frequency_hz == 2.0 and abs(first.level_error_fraction) <= 0.01
     assert (probe["drive_v_peak"] / probe["feet_m_s2_peak"]
