@@ -4,6 +4,7 @@ passes the target by more than the tolerance. Against the in-process fake rig (n
 so the physics of the prediction alone is tested) and the predictor on its own."""
 from __future__ import annotations
 
+import dataclasses
 import math
 import textwrap
 import time
@@ -92,6 +93,13 @@ abort_band_db = 1.0
 """
 
 
+#: the fake rig's time advances only as blocks are read, so the engine may wait (wall time) for
+#: the predictor's background fit as long as it takes: what a test asserts of a move must not
+#: depend on the host's load (with the default 0.3 s, a busy host left step 5 of a sweep
+#: without a calibration predicted from nothing, approached from 10 % of its drive)
+FAKE_OPTIONS = EngineOptions(fit_wait_wall_s=30.0)
+
+
 def run_on_fake(tmp_path, protocol_text: str):
     """The engine on the fake rig (the predictor's own plant, no transients) with the one-mode
     subject as its loading: (protocol, rig, sink, SessionEnded)."""
@@ -104,7 +112,7 @@ def run_on_fake(tmp_path, protocol_text: str):
     st = R.SessionStarted("s1", prot.name, "2026-01-01T00:00:00+00:00", "0", 1000.0, "", "", "",
                           {}, tuple(s.to_dict() for s in plan))
     eng = SweepEngine(rig, plan, [sink], protocol=prot, predict=default_t, started=st,
-                      options=EngineOptions(), loading=subject_mass)
+                      options=FAKE_OPTIONS, loading=subject_mass)
     return prot, rig, sink, eng.run()
 
 
@@ -281,7 +289,8 @@ def run_with_a_surprise(tmp_path, options: EngineOptions, surprise: float = 1.01
     st = R.SessionStarted("s1", prot.name, "2026-01-01T00:00:00+00:00", "0", 1000.0, "", "", "",
                           {}, tuple(s.to_dict() for s in plan))
     eng = SweepEngine(rig, plan, [sink], protocol=prot, predict=default_t, started=st,
-                      options=options, loading=subject_mass)
+                      options=dataclasses.replace(options, fit_wait_wall_s=FAKE_OPTIONS.fit_wait_wall_s),
+                      loading=subject_mass)
     return rig, sink, eng.run()
 
 
@@ -448,7 +457,7 @@ def test_a_glides_settle_counts_from_its_frequency_change_with_the_raise_inside_
     st = R.SessionStarted("s1", prot.name, "2026-01-01T00:00:00+00:00", "0", 1000.0, "", "", "",
                           {}, tuple(s.to_dict() for s in plan))
     end = SweepEngine(rig, plan, [sink], protocol=prot, predict=default_t, started=st,
-                      options=EngineOptions(), loading=subject_mass).run()
+                      options=FAKE_OPTIONS, loading=subject_mass).run()
     assert end.status == "completed", end.reason
     opt, fs = EngineOptions(), 1000.0
     inside = 0
