@@ -11,7 +11,12 @@ the band left out), against the step's target. The rule it measures: never above
 more than the tolerance (the protocol's, 2 % on the standard protocol), on the way included.
 The band keeps the lightly damped modes a frequency change rings (the loaded platform's near
 2.5 Hz, the body's near 6 Hz, others near 27 Hz on the simulated rig) beside the drive's own
-sine; the sensors' noise in it is ~0.1 % of 0.3 g.
+sine; the sensors' noise in it is ~0.1 % of 0.3 g. Being zero-phase, the filter also rings
+*before* a kink of the drive's envelope: the next step's lowering begins as a window ends, and
+that rang back into the window's last ~0.3 s (+2.4-2.75 % at the end of 2.5 Hz windows on the
+simulated rig, where 2-cycle sine fits over the same samples said +0.2-0.4 %), so the last
+``TAIL_CYCLES`` cycles (at least ``TAIL_S``) of each window, a steady drive measured for its
+level, are left out of the worst.
 
 Prints first a headline in one line: ``HEADLINE overshoot <file>: worst +X.XX % at F Hz
 (t s); N of M steps above the tolerance``, then, with ``--steps``, every step's worst.
@@ -32,6 +37,9 @@ sys.path.insert(0, str(REPO))
 from sinks.reader import read_recording                                 # noqa: E402
 
 
+TAIL_CYCLES, TAIL_S = 1.0, 0.5   # the end of a window left out (the filter's ringing back)
+
+
 def worst_per_step(path: Path) -> list[tuple[float, float, float, float]]:
     """(step Hz, worst envelope / target - 1, at rig time s, tolerance) for every step."""
     rec = read_recording(path, load_raw=True)
@@ -49,7 +57,9 @@ def worst_per_step(path: Path) -> list[tuple[float, float, float, float]]:
         hi = min(1.6 * max(f, prev_f or f), 0.45 * fs)
         sos = butter(4, [lo, hi], btype="band", fs=fs, output="sos")
         a = max(0, start - pad)
-        env = np.abs(hilbert(sosfiltfilt(sos, feet[a:end + pad])))[start - a:end - a]
+        tail = max(int(round(TAIL_CYCLES * fs / f)), int(round(TAIL_S * fs)))
+        stop = max(start + 1, end - tail)
+        env = np.abs(hilbert(sosfiltfilt(sos, feet[a:end + pad])))[start - a:stop - a]
         i = int(np.argmax(env)) if env.size else 0
         t = tolerance[int(s["index"])]
         out.append((f, float(env[i] / target - 1.0) if env.size else float("nan"),
