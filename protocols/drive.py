@@ -303,10 +303,12 @@ class Drive:
         self.ex.set_slew(self.ramp_rate)
         self.slew = self.ramp_rate
 
-    def set_drive(self, v: float, phase: Phase = Phase.RAMP, catch_up: bool = True) -> None:
+    def set_drive(self, v: float, phase: Phase = Phase.RAMP, catch_up: bool = True,
+                  finish: bool = False) -> None:
         """Set the target drive (V peak) and wait, ticking, until the controller's ramp ends
         (at most the slew's time plus ``ramp_timeout_s``), then catch up (``catch_up`` False:
-        the caller sends its next command first and catches up after it)."""
+        the caller sends its next command first and catches up after it). ``finish``: a raise
+        ends its last ``finish_dip`` slower still (a level update's, ``LevelLoop.update``)."""
         v = float(v)
         now = max(self.drive, self.high_v_peak)
         if v > now:
@@ -323,16 +325,26 @@ class Drive:
             low = v * (1.0 - self.opt.glide_dip)
             if low > now:
                 self._ramp(low, phase, catch_up=False)
-            self._ramp(v, phase, catch_up, final=True)
+            # a level update's raise (finish) ends its last finish_dip at 1 / finish_slew_factor
+            # of that (1/9 of the 8-cycle rate): an update from below near the loaded
+            # platform's mode, sent while the move's ringing still decays (the settle's fits
+            # see the level through it, Settle.windows), passed the target by 2.2-2.5 % after
+            # its end (in-50th-male at 3 Hz, the update after an approach 22 % low, 3 of 3
+            # seeds); so 0 of 4 sweeps passed it, for ~0.5 s more motion a sweep
+            near = v * (1.0 - self.opt.finish_dip) if finish else v
+            if near > max(self.drive, self.high_v_peak) and near < v:
+                self._ramp(near, phase, catch_up=False, slow=self.opt.final_slew_factor)
+            self._ramp(v, phase, catch_up, slow=self.opt.final_slew_factor
+                       * (self.opt.finish_slew_factor if finish else 1.0))
         else:
             self._ramp(v, phase, catch_up)
 
-    def _ramp(self, v: float, phase: Phase, catch_up: bool, final: bool = False,
+    def _ramp(self, v: float, phase: Phase, catch_up: bool, slow: float = 1.0,
               prompt: bool = False) -> None:
         """One ramp to ``v`` V peak at the slew of :meth:`_slew_for` (see :meth:`set_drive`);
         ``prompt``: its end is polled for at once (as where ``catch_up``) though no catch-up
         follows (the drive's lowering before a frequency change, :meth:`move_to`)."""
-        slew = self._slew_for(v, final)
+        slew = self._slew_for(v, slow)
         ramp_s = max(abs(v - self.drive), abs(v - self.high_v_peak)) / slew
         self.set_phase(phase)
         self.ex.set_amplitude(v)
@@ -353,7 +365,7 @@ class Drive:
         if catch_up:
             self.catch_up()
 
-    def _slew_for(self, v: float, final: bool = False) -> float:
+    def _slew_for(self, v: float, slow: float = 1.0) -> float:
         """Slew for a change to ``v`` (V/s): the protocol's ramp rate, but a full-scale change
         takes at least ``ramp_cycles`` cycles of the frequency (a change by a fraction x of
         the drive, x * ramp_cycles). A change faster than that rings the rig's and the body's
@@ -364,7 +376,7 @@ class Drive:
             # the end of a raise at 1 / final_slew_factor of the 8-cycle rate (the ringing at
             # a ramp's end scales with its slew relative to that rate); where the protocol's
             # ramp rate is already that slow (high frequencies) it is not slowed further
-            cycles = self.opt.ramp_cycles * (self.opt.final_slew_factor if final else 1.0)
+            cycles = self.opt.ramp_cycles * slow
             slew = min(slew, max(v, self.drive, self.high_v_peak) * self.freq / cycles)
         slew = max(slew, 0.01)
         if abs(slew - self.slew) > 1e-6 * slew:

@@ -196,4 +196,4 @@ class LevelLoop:
                                   f"{d.freq:g} Hz (max drive {ctl.max_drive_v_peak:g} V)",
                                   "drive_max")
         self.check_predicted(v)
-        d.set_drive(v, Phase.LEVEL)
+        d.set_drive(v, Phase.LEVEL, finish=True)

@@ -57,6 +57,8 @@ class EngineOptions:
     final_slew_factor: float = 3.0     # the last glide_dip of a raise at 1/this of the slew
                                        # (at 1/2 the ring of its end alone was ~2 %: the
                                        # feet passed the target by 2.4-4.7 % at 2-6.5 Hz)
+    finish_dip: float = 0.03           # a level update's raise ends its last finish_dip at
+    finish_slew_factor: float = 3.0    # 1/this of the last part's slew (1/9 of the 8-cycle rate)
     ramp_cycles: float = 8.0           # a full-scale drive change takes at least this many cycles
     uncertainty_check_s: float = 0.5   # re-estimate the dwell's uncertainty this often
     stop_timeout_wall_s: float = 2.0   # emergency stop: give up verifying after this wall time

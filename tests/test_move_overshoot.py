@@ -74,3 +74,37 @@ def test_a_change_at_a_high_frequency_is_made_from_a_deeper_dip(tmp_path):
     assert at_switch is not None
     assert at_switch == pytest.approx(second.drive_v_peak * (1 - dip), rel=0.02)
     assert all(abs(s.level_error_fraction) <= 0.01 for s in sink.of(R.StepResult))
+
+
+def test_a_level_updates_raise_ends_slower_still(tmp_path):
+    """An update from below (the plant needs 25 % more drive at 7.5 Hz than predicted: the
+    early fit sees it and updates) goes at the 8-cycle slew to glide_dip below its drive, at
+    1/final_slew_factor of it to finish_dip below, and the last finish_dip at
+    1/(final_slew_factor x finish_slew_factor): the raise from below that a level update makes
+    near a lightly damped mode rang past its end (in-50th-male, 3 Hz, +2.2-2.5 %). A move's
+    own raise keeps its two parts."""
+    from test_level_landing import run_with_a_surprise
+    opt = EngineOptions()
+    rig, sink, end = run_with_a_surprise(tmp_path, opt, surprise=1.25)
+    assert end.status == "completed", end.reason
+    step = [s for s in sink.of(R.StepResult) if s.frequency_hz == 7.5][0]
+    assert step.level_updates == 1 and abs(step.level_error_fraction) <= 0.01
+    sent, slew, freq = [], None, 0.0          # (V, slew then, Hz) of each VOLT command
+    for cmd in rig.exciter.log:
+        head, _, arg = cmd.partition(" ")
+        if head == "VOLT:SLEW":
+            slew = float(arg)
+        elif head == "FREQ":
+            freq = float(arg)
+        elif head == "VOLT":
+            sent.append((float(arg), slew, freq))
+    last_raise = [i for i, (v, _s, f) in enumerate(sent) if f == 7.5 and v > 0]
+    (v1, s1, _), (v2, s2, _), (v3, s3, _) = (sent[i] for i in last_raise[-3:])
+    assert v2 == pytest.approx(v3 * (1 - opt.finish_dip))
+    assert v1 == pytest.approx(v3 * (1 - opt.glide_dip))
+    # each at the 8-cycle rate of its own end drive, slowed (the protocol's ramp rate 20 V/s
+    # is not the limit here)
+    rate = 7.5 / opt.ramp_cycles
+    assert s1 == pytest.approx(v1 * rate)
+    assert s2 == pytest.approx(v2 * rate / opt.final_slew_factor)
+    assert s3 == pytest.approx(v3 * rate / (opt.final_slew_factor * opt.finish_slew_factor))
