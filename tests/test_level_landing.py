@@ -116,11 +116,10 @@ def run_on_fake(tmp_path, protocol_text: str):
     return prot, rig, sink, eng.run()
 
 
-def assert_slew_rule(log, prot) -> int:
-    """Every drive change of the fake controller's command ``log`` was sent with a slew within
-    max(v, v_before) x f / 8 (the 8-cycle rule at the frequency then); the number of changes."""
-    freq, slew, volt = 0.0, prot.ramp_rate_v_per_s, 0.0
-    changes = 0
+def sent_drives(log, slew_v_per_s: float | None = None) -> list[tuple[float, float | None, float]]:
+    """(V peak, slew V/s in effect, Hz in effect) of every VOLT command in the fake controller's
+    command ``log``; ``slew_v_per_s``: the slew before any VOLT:SLEW."""
+    freq, slew, sent = 0.0, slew_v_per_s, []
     for cmd in log:
         head, _, arg = cmd.partition(" ")
         if head == "FREQ":
@@ -128,12 +127,46 @@ def assert_slew_rule(log, prot) -> int:
         elif head == "VOLT:SLEW":
             slew = float(arg)
         elif head == "VOLT":
-            v = float(arg)
-            if freq > 0 and v != volt:
-                assert slew <= max(v, volt) * freq / 8.0 * (1 + 1e-6) + 0.01, (cmd, slew, freq)
-                changes += 1
-            volt = v
+            sent.append((float(arg), slew, freq))
+    return sent
+
+
+def assert_slew_rule(log, prot) -> int:
+    """Every drive change of the fake controller's command ``log`` was sent with a slew within
+    max(v, v_before) x f / 8 (the 8-cycle rule at the frequency then); the number of changes."""
+    volt, changes = 0.0, 0
+    for v, slew, freq in sent_drives(log, prot.ramp_rate_v_per_s):
+        if freq > 0 and v != volt:
+            assert slew <= max(v, volt) * freq / 8.0 * (1 + 1e-6) + 0.01, (v, slew, freq)
+            changes += 1
+        volt = v
     return changes
+
+
+def watch_fake(rig: FakeRig) -> tuple[list[tuple[float, str, float]], list[float]]:
+    """Record, as the fake rig runs, the rig time (s) of every FREQ and VOLT command sent to its
+    controller ((s, "FREQ" or "VOLT", value)) and of every ramp's end (s: the drive's 10-sample
+    update cell that starts at its target)."""
+    ex = rig.exciter
+    sent: list[tuple[float, str, float]] = []
+    ramp_ends: list[float] = []
+    set_frequency, set_amplitude, advance = ex.set_frequency, ex.set_amplitude, ex.advance
+
+    def logged_frequency(hz):
+        sent.append((rig.t, "FREQ", float(hz)))
+        set_frequency(hz)
+
+    def logged_amplitude(v):
+        sent.append((rig.t, "VOLT", float(v)))
+        set_amplitude(v)
+
+    def watched_advance(dt):
+        was = ex.actual
+        advance(dt)
+        if ex.on and was != ex.actual and ex.actual == ex.target:
+            ramp_ends.append(rig.t)                 # the cell starting now is at the target
+    ex.set_frequency, ex.set_amplitude, ex.advance = logged_frequency, logged_amplitude, watched_advance
+    return sent, ramp_ends
 
 
 def drive_at_change(log, frequency_hz: float) -> float | None:
@@ -438,21 +471,7 @@ def test_a_glides_settle_counts_from_its_frequency_change_with_the_raise_inside_
     prot = load_protocol(path)
     plan = make_plan(prot)
     rig = FakeRig(gain=plant_gain, t=default_t, noise=0.005)
-    ex = rig.exciter
-    changes: list[tuple[float, float]] = []          # (rig s, Hz) of each FREQ command
-    ramp_ends: list[float] = []                      # rig s at which the drive reached its target
-    set_frequency, advance = ex.set_frequency, ex.advance
-
-    def logged_frequency(hz):
-        changes.append((rig.t, float(hz)))
-        set_frequency(hz)
-
-    def watched_advance(dt):
-        was = ex.actual
-        advance(dt)
-        if ex.on and was != ex.actual and ex.actual == ex.target:
-            ramp_ends.append(rig.t)                 # the cell starting now is at the target
-    ex.set_frequency, ex.advance = logged_frequency, watched_advance
+    sent, ramp_ends = watch_fake(rig)
     sink = ListSink()
     st = R.SessionStarted("s1", prot.name, "2026-01-01T00:00:00+00:00", "0", 1000.0, "", "", "",
                           {}, tuple(s.to_dict() for s in plan))
@@ -465,7 +484,7 @@ def test_a_glides_settle_counts_from_its_frequency_change_with_the_raise_inside_
         if s.level_updates:
             continue
         f, start = s.frequency_hz, s.first_sample / fs
-        changed = max(t for t, hz in changes if hz == f and t <= start)
+        changed = max(t for t, what, hz in sent if what == "FREQ" and hz == f and t <= start)
         raised = max(t for t in ramp_ends if t <= start)
         assert raised >= changed                      # the raise followed the change
         short = max(opt.level_settle_cycles / f, opt.level_settle_s)
@@ -487,21 +506,7 @@ def test_an_updates_own_settle_counts_from_its_start_with_its_ramp_inside_it(tmp
     a glide's counts from its frequency change; never shorter than the short settle and a fit
     after the ramp's end. Command times and ramp ends on the fake rig, as it ran."""
     rig = FakeRig(t=default_t, noise=0.002)
-    ex = rig.exciter
-    volts: list[tuple[float, float]] = []            # (rig s, V) of each VOLT command
-    ramp_ends: list[float] = []
-    set_amplitude, advance = ex.set_amplitude, ex.advance
-
-    def logged_amplitude(v):
-        volts.append((rig.t, float(v)))
-        set_amplitude(v)
-
-    def watched_advance(dt):
-        was = ex.actual
-        advance(dt)
-        if ex.on and was != ex.actual and ex.actual == ex.target:
-            ramp_ends.append(rig.t)
-    ex.set_amplitude, ex.advance = logged_amplitude, watched_advance
+    commands, ramp_ends = watch_fake(rig)
     _rig, sink, end = run_with_a_surprise(tmp_path, EngineOptions(), surprise=1.25, rig=rig)
     assert end.status == "completed", end.reason
     step = [s for s in sink.of(R.StepResult) if s.frequency_hz == 7.5][0]
@@ -511,7 +516,8 @@ def test_an_updates_own_settle_counts_from_its_start_with_its_ramp_inside_it(tmp
     assert step.level_updates == 1 and "early in the settle" in said[0].message
     start, opt, f = step.first_sample / 1000.0, EngineOptions(), 7.5
     update_at = said[0].rig_time_s
-    sent = min(t for t, v in volts if t >= update_at - 1e-9)   # the update's first command
+    # the update's first command
+    sent = min(t for t, what, _v in commands if what == "VOLT" and t >= update_at - 1e-9)
     ended = max(t for t in ramp_ends if t <= start)
     assert sent < ended < start
     short = max(opt.level_settle_cycles / f, opt.level_settle_s)

@@ -20,7 +20,7 @@ import pytest
 
 from protocols import records as R
 from protocols.engine import EngineOptions
-from test_level_landing import PROTOCOL, drive_at_change, plant_gain, run_on_fake
+from test_level_landing import PROTOCOL, drive_at_change, plant_gain, run_on_fake, sent_drives
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -89,15 +89,7 @@ def test_a_level_updates_raise_ends_slower_still(tmp_path):
     assert end.status == "completed", end.reason
     step = [s for s in sink.of(R.StepResult) if s.frequency_hz == 7.5][0]
     assert step.level_updates == 1 and abs(step.level_error_fraction) <= 0.01
-    sent, slew, freq = [], None, 0.0          # (V, slew then, Hz) of each VOLT command
-    for cmd in rig.exciter.log:
-        head, _, arg = cmd.partition(" ")
-        if head == "VOLT:SLEW":
-            slew = float(arg)
-        elif head == "FREQ":
-            freq = float(arg)
-        elif head == "VOLT":
-            sent.append((float(arg), slew, freq))
+    sent = sent_drives(rig.exciter.log)        # (V, slew then, Hz) of each VOLT command
     last_raise = [i for i, (v, _s, f) in enumerate(sent) if f == 7.5 and v > 0]
     (v1, s1, _), (v2, s2, _), (v3, s3, _) = (sent[i] for i in last_raise[-3:])
     assert v2 == pytest.approx(v3 * (1 - opt.finish_dip))
