@@ -47,7 +47,15 @@ class Settle:
                 max(opt.level_fit_cycles / f, opt.level_fit_s))
 
     def _ring_at(self, f: float) -> tuple[float, float] | None:
+        """The known ringing mode where it is fitted beside the level at ``f``: within
+        ``RING_BAND`` x its frequency, and where a fit over ``ring_fit_cycles`` tells it from
+        the drive's own sine, by their frequencies (a quarter of a beat over the window) or by
+        its decay (to 60 % over it): at its own frequency an undamped ringing is the level."""
         if self.ring is None or not f <= RING_BAND * self.ring[0]:
+            return None
+        ring_hz, decay = self.ring
+        window_s = max(self.opt.ring_fit_cycles / f, self.opt.level_fit_s)
+        if abs(f - ring_hz) * window_s < 0.25 and decay * window_s < 0.5:
             return None
         return self.ring
 

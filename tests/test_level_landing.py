@@ -561,3 +561,9 @@ def test_a_known_ringing_mode_is_fitted_beside_the_level_over_few_cycles():
     assert settle.windows(far) == pytest.approx((max(opt.level_settle_cycles / far, opt.level_settle_s),
                                                  max(opt.level_fit_cycles / far, opt.level_fit_s)))
     assert settle.fit_end(x, f, 3 / f) == pytest.approx(level, rel=0.003)
+    # a lightly damped ringing at the drive's own frequency cannot be told from the level
+    # over a few cycles: the level loop's windows and plain fits there
+    settle.ring = (8.0, 0.5)
+    assert settle.windows(8.0) == pytest.approx((max(opt.level_settle_cycles / 8.0, opt.level_settle_s),
+                                                 max(opt.level_fit_cycles / 8.0, opt.level_fit_s)))
+    assert settle.windows(9.0)[1] == pytest.approx(max(opt.ring_fit_cycles / 9.0, opt.level_fit_s))
