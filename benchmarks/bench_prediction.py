@@ -26,9 +26,13 @@ right (claiming 1 %, as the simulated rig's does) and off by 20 % (M +20 %, k -2
 force per volt -20 %, still claiming 1 %: the dangerous one, which the first points must
 catch), and without a calibration; the source of a prediction is marked ``*`` where it held
 the calibration to its claim (the points agreed with it so far); ``--noise``: each measured level off by a relative
-normal error of that sd (the simulated rig's own is ~0.02 %).
+normal error of that sd (the simulated rig's own is ~0.02 %); ``--settle-error``: the
+settle's level (remembered first) off the measurement's by that sd. The predictor is given the
+predicting model's modes (``BodyModel.modes(("H", "force"))``, as the session gives them) and
+each step's measured head/feet transmissibility (the rig subject's, complex), ``MODAL``.
 
 Run: python benchmarks/bench_prediction.py [--verbose] [--loop-check rule|first] [--noise 0.001]
+     [--settle-error 0.003] [--subject LABEL]
 One summary line per case: the share of steps predicted within 0.8 % / 1 %, the share that
 lands under the step runner's policy, the steps that missed by more than u (honesty) and
 those whose first drive passed target x (1 + tolerance), the mean u, the median miss, the

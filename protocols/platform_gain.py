@@ -106,15 +106,18 @@ measured levels exact or ± 0.1 %. The predicted subject: 37/37 steps within 0.8
 the ratio to 2 Hz and ``λ`` (± 0.15, hardly seen by 2 and 20 Hz) more: the covariance alone
 gives u 18 %, the model's shape term not yet learnt there (φ = 1) 16 % sd more, u 37 %; nor
 3 Hz (u 5.6 %: one small miss nearby, above).
-The heavy subject (x 1.3) 34/37. A subject unlike the model (in-50th-male on the us-50th-male
-model) 22/37 within 0.8 % (misses of 2-6 % through its resonance at 6-10 Hz, -10 % at the
-lightly damped arm mode near 28 Hz, which no point below it announces), 13/37 land. Its
-3 Hz step was missed by +36 % (u 50 %) with the calibration held weakly: near the mode the
-drive is a small difference of large masses, and six free parameters fitted to 2 and 2.5 Hz
-let ``k`` take up the subject's shape (k +4 %, μ 0.87), which 3 Hz then extrapolates; with the
-calibration held (``k`` at 1 %, ``μ`` 0.76, ln ``λ`` 0.06) the miss is +8 % (u 41 %), the
-rest of the subject's apparent-mass shape; the points then disagree with model and
-calibration together (chi-square 53 at 3.5 Hz) and the calibration is held weakly from there.
+The heavy subject (x 1.3) 33/37. With the model's own modes (no ``modes``) a subject unlike
+the model (in-50th-male on the us-50th-male model) had 22/37 within 0.8 % (misses of 2-6 %
+through its resonance at 6-10 Hz, -10 % at its 27.45 Hz mode, the model's at 27.23 Hz
+moved by the one frequency scale to ~30 Hz), 13/37 land; with its modes fitted to the
+measured T 34/37 and 30/37 (in-subject-mj 21 -> 27 and 15 -> 18, us-50th-male-table-3.4
+12 -> 21 and 8 -> 10). What still misses for in-50th-male: 2.5-3.5 Hz (the loaded
+platform's mode, above; its 3 Hz +8 %: near the mode the drive is a small difference of
+large masses, and the points then disagree with model and calibration together, chi-square
+41 at 3.5 Hz, so the calibration is held weakly from there), 6 Hz (u 3.6 %, the fit's λ
+through the resonance), 25 Hz (+1.7 %, the force residues above) and after it 28 Hz (+1.2 %)
+and 31.5 Hz (within 0.2 %, but u ~45 %: the shape term's λ sensitivity next to the sharp
+27.45 Hz mode, with φ learnt from the 25 and 28 Hz misses).
 Units: Hz, V peak, m/s² peak, kg, N/m, N s/m.
 """
 from __future__ import annotations
