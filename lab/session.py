@@ -54,7 +54,7 @@ from lab.version import VERSION
 from lab.view import open_view, sweep_request
 from model import resolve_subject
 from protocols import records as R
-from protocols.engine import EngineOptions, SweepEngine, model_predictions, utc_now
+from protocols.engine import SweepEngine, model_predictions, session_options, utc_now
 from protocols.exposure import ExposureCheck, check_exposure, combine_today
 from protocols.plan import predicted_exposure
 from protocols.spec import check_against_rig
@@ -284,11 +284,7 @@ def _run(opt, inp, cfg, speed, exposure_before, warning, out, err, sim, folder, 
         if view.sink is not None:
             sinks.append(view.sink)
         started = _started_record(opt, inp, cfg, speed, rig, sim)
-        # on the rig's clock the watchdog is what the rig file says (2 s); on a simulated rig
-        # without it (wall time), the heartbeat's wall-clock jitter is scaled by the speed
-        wall_speed = min(speed, 1000.0)
-        options = EngineOptions(speed=wall_speed, watchdog_s=2.0 if rig.time.simulated
-                                else max(2.0, 0.5 * wall_speed))
+        options = session_options(speed, rig.time.simulated)
         operator = None if opt.yes else StdinOperator(out)
         model = inp.model
         # the live view gets each ~20 ms of a block as it is read (lab.live_preview)

@@ -57,6 +57,24 @@ def platform_prior(cal: EnginePlatform | None) -> PlatformPrior | None:
                          cal.force_per_volt_N, cal.relative_uncertainty)
 
 
+def session_options(speed: float, rig_clock_held: bool) -> EngineOptions:
+    """The engine's options for a session at ``speed`` (rig time per wall time, simulated rigs
+    only; at most 1000 for the wall-clock fallbacks) on a rig whose clock waits for the host
+    (``rig_clock_held``: the simulated rig's clock service, ``daq.timing.SimulatedRigTime``)
+    or not (hardware). On the rig's clock the watchdog is what the rig file says (2 s), and a
+    wait for the predictor's background fit costs no rig time (the rig holds where the host
+    stopped reading), so the engine waits for it to finish (up to 30 s wall) rather than the
+    0.3 s that hardware can spare: at ``--speed max`` a step's measurement takes ~50 ms of
+    wall time, less than a fit on a busy host, and a prediction from an older fit (or, before
+    the first, from nothing) made the same sweep's figures depend on the host's load
+    (in-50th-male, one seed: 1.204 and 1.26 motion / (settle + measure)). Without it, the
+    heartbeat's wall-clock jitter is scaled by the speed."""
+    wall_speed = min(speed, 1000.0)
+    if rig_clock_held:
+        return EngineOptions(speed=wall_speed, watchdog_s=2.0, fit_wait_wall_s=30.0)
+    return EngineOptions(speed=wall_speed, watchdog_s=max(2.0, 0.5 * wall_speed))
+
+
 def model_predictions(model: Any) -> dict[str, Any]:
     """What the engine takes of the predicting model (``model.BodyModel``), as keyword arguments
     of :class:`SweepEngine`: ``predict`` (head/feet transmissibility), ``loading`` (apparent mass

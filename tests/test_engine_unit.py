@@ -343,3 +343,18 @@ def test_the_engine_takes_the_predicting_models_transmissibility_loading_and_mod
     assert modes.residues.shape[0] == 2 and modes.poles_rad_s.size == modes.residues.shape[1]
     eng, _rig, _sink = make_engine(**kw)
     assert eng.steps.gains.predict(6.0) == (None, UNKNOWN)     # nothing measured yet
+
+
+def test_a_session_on_the_rigs_clock_waits_for_the_predictors_fit():
+    """protocols.engine.session_options: on a rig whose clock waits for the host (the simulated
+    rig's clock service) the watchdog is the rig file's 2 s and the engine waits for the
+    predictor's background fit to finish (no rig time passes meanwhile), so a sweep's figures
+    do not depend on the host's load; on hardware it spares 0.3 s of wall time, and without
+    the rig's clock the watchdog grows with the speed (the heartbeat's wall-clock jitter)."""
+    from protocols.engine import session_options
+    held = session_options(float("inf"), True)
+    assert held.watchdog_s == 2.0 and held.fit_wait_wall_s >= 10.0 and held.speed == 1000.0
+    hardware = session_options(1.0, False)
+    assert hardware.fit_wait_wall_s == EngineOptions().fit_wait_wall_s <= 0.5
+    assert hardware.watchdog_s == 2.0 and hardware.speed == 1.0
+    assert session_options(50.0, False).watchdog_s == 25.0

@@ -13,7 +13,7 @@ from daq import open_rig, policy_for
 from daq.config import ANNOUNCEMENT_KEYS, RigConfig
 from model import build_model, load_subject, resolve_subject
 from protocols import records as R
-from protocols.engine import EngineOptions, SweepEngine, model_predictions
+from protocols.engine import SweepEngine, model_predictions, session_options
 from protocols.plan import make_plan
 from protocols.spec import load_protocol
 from sim_hardware import SimRig
@@ -114,8 +114,7 @@ def run_in_process(tmp: Path, protocol: Path, *, speed: float = 10.0, subject="u
                                    tuple(s.to_dict() for s in plan))
         eng = SweepEngine(rig, plan, sinks, protocol=prot, **model_predictions(model),
                           started=started,
-                          options=EngineOptions(speed=speed, watchdog_s=2.0 if sim_clock
-                                                else max(2.0, 0.5 * speed)))
+                          options=session_options(speed, sim_clock))
         holder["engine"] = eng
         ended = eng.run()
         after = after_run(rig, sim) if after_run else {}
