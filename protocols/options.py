@@ -29,8 +29,10 @@ class EngineOptions:
                                        # tolerance) where the early fit's halves agree
     ring_drift: float = 0.003          # the early fit's halves differing by more: the level
                                        # is fitted with the ringing beside it
-    ring_settle_cycles: float = 1.0    # where the loaded platform's ringing mode is known (the
-    ring_fit_cycles: float = 3.0       # probe), the level fits of a settle wait and last this
+    ring_settle_cycles: float = 0.5    # where the loaded platform's ringing mode is known (the
+    ring_fit_cycles: float = 2.0       # probe), the level fits of a settle wait and last this
+                                       # (1 + 3: 1.18 / 1.23 motion/(settle+measure), 0.5 + 2:
+                                       # 1.16-1.17 / 1.20-1.21, level error <= 0.82 %)
     probe_drive_v_peak: float = 0.25   # loop check: drives probe and 2 x probe, V peak
     probe_fit_s: float = 0.5
     probe_ring_first_cycles: float = 3.0   # the first step's probe: a level fit with the

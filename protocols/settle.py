@@ -38,7 +38,7 @@ class Settle:
         (``ring``: the loaded platform's, from the loop check's probe) and ``f`` is within
         ``RING_BAND`` x its frequency, ``ring_settle_cycles`` and ``ring_fit_cycles``: the
         ringing is fitted beside the level (:meth:`fit_end`), so the fit need not wait for it
-        to decay (at 2.5 Hz on the simulated rig 2.8 s of level loop windows, 1.6 s so)."""
+        to decay (at 2.5 Hz on the simulated rig 2.8 s of level loop windows, 1.0 s so)."""
         opt = self.opt
         if self._ring_at(f) is not None:
             return (max(opt.ring_settle_cycles / f, opt.level_settle_s),

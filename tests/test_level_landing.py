@@ -555,7 +555,8 @@ def test_a_known_ringing_mode_is_fitted_beside_the_level_over_few_cycles():
     plain = settle.windows(f)
     assert plain == pytest.approx((opt.level_settle_cycles / f, opt.level_fit_cycles / f))
     settle.ring = (ring_hz, decay)
-    assert settle.windows(f) == pytest.approx((opt.ring_settle_cycles / f, opt.ring_fit_cycles / f))
+    assert settle.windows(f) == pytest.approx((max(opt.ring_settle_cycles / f, opt.level_settle_s),
+                                               max(opt.ring_fit_cycles / f, opt.level_fit_s)))
     assert sum(settle.windows(f)) < 0.6 * sum(plain)
     far = RING_BAND * ring_hz * 1.01
     assert settle.windows(far) == pytest.approx((max(opt.level_settle_cycles / far, opt.level_settle_s),
@@ -566,4 +567,4 @@ def test_a_known_ringing_mode_is_fitted_beside_the_level_over_few_cycles():
     settle.ring = (8.0, 0.5)
     assert settle.windows(8.0) == pytest.approx((max(opt.level_settle_cycles / 8.0, opt.level_settle_s),
                                                  max(opt.level_fit_cycles / 8.0, opt.level_fit_s)))
-    assert settle.windows(9.0)[1] == pytest.approx(max(opt.ring_fit_cycles / 9.0, opt.level_fit_s))
+    assert settle.windows(10.0)[1] == pytest.approx(max(opt.ring_fit_cycles / 10.0, opt.level_fit_s))

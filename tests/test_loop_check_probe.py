@@ -76,8 +76,8 @@ def test_the_probe_on_the_simulated_rig_is_short_and_right(tmp_path):
     settle = out.engine.steps.settle
     assert settle.ring == pytest.approx((probe["ring_frequency_hz"], probe["ring_decay_per_s"]))
     opt = EngineOptions()
-    assert settle.windows(5.0) == pytest.approx((opt.ring_settle_cycles / 5.0,
-                                                 opt.ring_fit_cycles / 5.0))
+    assert settle.windows(5.0) == pytest.approx((max(opt.ring_settle_cycles / 5.0, opt.level_settle_s),
+                                                 max(opt.ring_fit_cycles / 5.0, opt.level_fit_s)))
     first = out.sink.of(R.StepResult)[0]
     assert first.frequency_hz == 2.0 and abs(first.level_error_fraction) <= 0.01
     assert (probe["drive_v_peak"] / probe["feet_m_s2_peak"]
