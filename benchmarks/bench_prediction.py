@@ -11,8 +11,8 @@ the plant's answers; the predictor never sees it.
 
 The points are fed to ``PlatformGain`` as the step runner feeds them (protocols/stepper.py):
 the loop check's point first (0.5 V peak, at ``safety.loop_check_frequency``, 20 Hz here, then
-the first step's probe at a quarter of the level where its prediction rests on almost nothing
-(u beyond approach_uncertainty, as LoopCheck._probe_first_step); with
+the first step's probe at a quarter of the level where its prediction is not within the
+tolerance (as LoopCheck._probe_first_step); with
 ``--loop-check first`` at the first step's frequency, that step then left out), then per
 step: wait for the fit, predict, remember the converged point (with the prediction when it
 came from the physical form), start the fit toward the next step. Per step (``-v``) it prints
@@ -137,7 +137,7 @@ def replay(plant: TruePlant, mass, freqs, target, tol, loop_hz, prior, noise=0.0
     rows, fit_ms = [], [(time.perf_counter() - t0) * 1e3]
     f1 = freqs[0]
     g, u = pg.predict(f1)
-    if f1 != loop_hz and not (g is not None and u <= OPT.approach_uncertainty):
+    if f1 != loop_hz and not (g is not None and u <= tol):
         v = PROBE_FRACTION * target * (g if g is not None else 1.0)   # the first step's probe
         pg.remember_probe(f1, v, measured(plant.feet_at(f1, v)), max(0.002, 2 * noise),
                           predicted=g if pg.last_source == "physical" else None)

@@ -111,8 +111,11 @@ class LoopCheck:
     def _probe_first_step(self, f_check: float, v_check: float) -> None:
         """Where the first step's frequency ``f1`` is not the loop check's (that one is chosen
         where a swap of the feet and head channels shows, ``safety.loop_check_frequency``),
-        and the prediction there rests on almost nothing (``u`` beyond ``approach_uncertainty``),
-        the gain is measured there too, at a small drive, so the first step rests on a
+        and the prediction there is not within the step's tolerance (the step would approach
+        from below and update: with the loop check at 6 Hz, in-50th-male's model, the first
+        step's 2 Hz had u 57 %, and its approach and update cost ~9 s of motion at full level,
+        the probe ~3.5 s at a quarter of it), the gain is measured there too, at a small drive,
+        so the first step rests on a
         measurement at its own frequency rather than on an extrapolation a decade away (near
         the loaded platform's own mode the drive it needs changes 2.5x between 2 and 2.5 Hz on
         the simulated rig): a glide from the loop check's drive ``v_check`` (V peak) to at most
@@ -125,9 +128,10 @@ class LoopCheck:
             return
         g, u = self.gains.predict(f1)
         source = self.gains.last_source
-        if g is not None and u <= self.opt.approach_uncertainty:
-            return                  # an honest prediction there already (the platform's
-                                    # calibration and the loop check): the step glides to it
+        if g is not None and u <= step.tolerance:
+            return                  # a prediction within the tolerance there already (the
+                                    # platform's calibration and the loop check): the step
+                                    # glides straight to it
         low = None if g is None else gain_low(g, u)                # V per m/s², its low end
         v = v_check if low is None else min(v_check, 0.5 * target * low)
         self.level.check_new_frequency(f1, v, low, abs(complex(self.predict(f1))))

@@ -94,3 +94,23 @@ def test_the_probe_on_the_simulated_rig_is_short_and_right(tmp_path):
         assert math.isfinite(worst) and tol == 0.02
         assert worst >= s.level_error_fraction - 0.005
 
+
+
+def test_a_first_step_not_predicted_within_its_tolerance_is_probed(tmp_path):
+    """The first step is probed wherever its prediction after the loop check is not within its
+    tolerance, not only where it rests on almost nothing: with the in-50th-male model the loop
+    check runs at 6 Hz, and the first step's 2 Hz was predicted with u ~57 % from it (within
+    approach_uncertainty), approached from below and updated (~9 s of motion at full level on
+    the standard sweep); probed, it lands, and the probe's ringing is known to the settles."""
+    from support.engine_harness import run_in_process, tiny_protocol
+
+    path = tiny_protocol(tmp_path, freqs=(2.0, 6.0), rest_after=10)
+    out = run_in_process(tmp_path, path, speed=50.0, subject="in-50th-male")
+    assert out.ended.status == "completed", out.ended.reason
+    checks = [e for e in out.sink.of(R.Event) if e.kind == "loop_check"]
+    assert checks[0].data["frequency_hz"] == 6.0
+    assert len(checks) == 2 and checks[1].data["frequency_hz"] == 2.0      # the probe
+    first = out.sink.of(R.StepResult)[0]
+    assert first.frequency_hz == 2.0 and first.level_updates == 0
+    assert abs(first.level_error_fraction) <= 0.01
+    assert out.engine.steps.settle.ring is not None
