@@ -34,6 +34,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -43,6 +44,8 @@ sys.path.insert(0, str(REPO))
 from model import build_model, load_subject, resolve_subject            # noqa: E402
 from protocols.estimate import samples_for_uncertainty                  # noqa: E402
 from protocols.drive import change_drive_v                               # noqa: E402
+from protocols.estimate import RingFit                                  # noqa: E402
+from protocols.settle import Settle                                     # noqa: E402
 from protocols.options import EngineOptions                             # noqa: E402
 from protocols.plan import Step, predicted_motion_s, slowest_decay_s   # noqa: E402
 from protocols.spec import load_protocol                                # noqa: E402
@@ -202,7 +205,8 @@ def ramp_floor_s(rec, cycles: float, rules: EngineOptions | None = None) -> floa
     a raise after it, and a ramp in from 0 (the first step, after a rest), is inside the
     step's settle (``protocols.settle.Settle.run``: the settle counts from the frequency change)
     and counts only where it and the short settle and one level fit after it are longer than
-    the settle; a ramp out before a rest, and the last one, count whole. Block granularity and
+    the settle (its level-fit windows the engine's, shorter near the ringing mode the probe
+    fitted); a ramp out before a rest, and the last one, count whole. Block granularity and
     the loop check are not in it. Under the slew rule alone (``rules`` None: a change by a
     fraction x of the larger drive takes x ``cycles`` cycles; a decrease at the old frequency
     before the change, an increase at the new one after it), or under the engine's move rules
@@ -227,10 +231,17 @@ def ramp_floor_s(rec, cycles: float, rules: EngineOptions | None = None) -> floa
         t = ramp(v0, low, fr) if low > v0 else 0.0
         return t + ramp(max(v0, low), v1, fr, rules.final_slew_factor)
 
+    # the settle's level-fit windows, as the engine's (near the ringing the probe fitted, as
+    # recorded in its loop_check event, shorter: protocols.settle.Settle.windows)
+    windows = Settle(SimpleNamespace(fs=rec.sample_rate_hz), opt, None)
+    for e in rec.events:
+        d = e.data
+        if e.kind == "loop_check" and "ring_frequency_hz" in d:
+            windows.use_ring(RingFit(complex(d["feet_m_s2_peak"]), d["ring_frequency_hz"],
+                                     d["ring_decay_per_s"], d["ring_m_s2_peak"], 0.0))
+
     def beyond_settle(raise_s: float, i: int) -> float:            # a raise inside the settle
-        fr = f[i]
-        least = (max(opt.level_settle_cycles / fr, opt.level_settle_s)
-                 + max(opt.level_fit_cycles / fr, opt.level_fit_s))
+        least = sum(windows.windows(f[i]))
         return max(0.0, raise_s + min(least, settle[i]) - settle[i]) if raise_s > 0 else 0.0
 
     total = beyond_settle(rise(0.0, need[0], f[0]), 0)

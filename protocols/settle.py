@@ -32,6 +32,18 @@ class Settle:
         self.ringing = True       # the last early window drifted (a mode still rings) or none
         self.ring: tuple[float, float] | None = None   # a known ringing mode (Hz, decay 1/s)
 
+    def use_ring(self, ring: Any) -> bool:
+        """Take ``ring`` (an ``estimate.RingFit``: the ringing the loop check's probe fitted, the
+        loaded platform's mode) as the known ringing mode where it is a plausible lightly damped
+        mode that the probe's frequency change rang clearly (damping ratio 0.005-0.3, at least
+        5 % of the probe's level: on the simulated rig ~30 %; a rig without it leaves a fit of
+        the noise); whether it was taken."""
+        if (ring is None or not ring.ring_hz > 0 or not 0.005 <= ring.ring_damping_ratio <= 0.3
+                or not ring.ring_m_s2_peak >= 0.05 * abs(ring.amplitude)):
+            return False
+        self.ring = (float(ring.ring_hz), float(ring.ring_decay_per_s))
+        return True
+
     def windows(self, f: float) -> tuple[float, float]:
         """(the short wait before a level fit, the fit's length), s, at ``f`` Hz: the level
         loop's (``level_settle_cycles``, ``level_fit_cycles``), or where a ringing mode is known

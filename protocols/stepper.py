@@ -101,14 +101,9 @@ class StepRunner:
         check = LoopCheck(self.drive, self.level, self.gains, self.emitter, self.plan,
                           self.first, self.predict, self.opt, self.max_drive_v_peak)
         check.run()
-        ring = check.ring
         # the probe's ringing (the loaded platform's mode) is fitted beside the level in the
-        # settles near it (Settle.windows), where it is a plausible lightly damped mode that
-        # the probe's frequency change rang clearly (at least 5 % of the probe's level: on the
-        # simulated rig ~30 %; a rig without it leaves a fit of the noise)
-        if (ring is not None and ring.ring_hz > 0 and 0.005 <= ring.ring_damping_ratio <= 0.3
-                and ring.ring_m_s2_peak >= 0.05 * abs(ring.amplitude)):
-            self.settle.ring = (ring.ring_hz, ring.ring_decay_per_s)
+        # settles near it (Settle.windows)
+        self.settle.use_ring(check.ring)
         self._motion_mark = self.exposure.motion_s
 
     # ------------------------------------------------------------------ a step
