@@ -179,6 +179,26 @@ class RingFit:
         return self.ring_decay_per_s / (2.0 * math.pi * self.ring_hz)
 
 
+def _finite(x, fs: float) -> tuple[np.ndarray, np.ndarray]:
+    """The finite samples of ``x`` and their times from its first sample (s)."""
+    x = np.asarray(x, dtype=float)
+    k = np.flatnonzero(np.isfinite(x))
+    return x[k], k / fs
+
+
+def _solve_with_ring(y: np.ndarray, t: np.ndarray, f: float, ring_hz: float,
+                     ring_decay_per_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Linear least squares of ``y`` at times ``t`` (s) as cos and sin at ``f`` Hz, a constant,
+    and cos and sin at ``ring_hz`` decaying at ``ring_decay_per_s``: (the five amplitudes,
+    the residual)."""
+    w, wr = 2.0 * math.pi * f, 2.0 * math.pi * ring_hz
+    e = np.exp(-ring_decay_per_s * t)
+    m = np.column_stack([np.cos(w * t), np.sin(w * t), np.ones_like(t),
+                         e * np.cos(wr * t), e * np.sin(wr * t)])
+    c, *_ = np.linalg.lstsq(m, y, rcond=None)
+    return c, y - m @ c
+
+
 def fit_with_ring(x: np.ndarray, fs: float, f: float) -> RingFit:
     """Least squares of ``x`` (m/s², sampled at ``fs`` Hz, NaN for lost samples) as a sine at
     ``f`` Hz, a constant and one exponentially decaying sine: the free ringing of a mode that a
@@ -186,21 +206,13 @@ def fit_with_ring(x: np.ndarray, fs: float, f: float) -> RingFit:
     frequency (0.25 x ... 12 x f, at most 0.4 fs) and decay (0 ... 50 /s) by a coarse grid, then
     ``scipy.optimize.least_squares`` (variable projection: the amplitudes solved for each
     trial). Raises ValueError for fewer than 20 finite samples."""
-    x = np.asarray(x, dtype=float)
-    k = np.flatnonzero(np.isfinite(x))
-    if k.size < 20:
-        raise ValueError(f"{k.size} finite samples are too few for a ringing fit")
-    y, t = x[k], k / fs
-    w = 2.0 * math.pi * f
-    base = np.column_stack([np.cos(w * t), np.sin(w * t), np.ones_like(t)])
+    y, t = _finite(x, fs)
+    if y.size < 20:
+        raise ValueError(f"{y.size} finite samples are too few for a ringing fit")
     top_hz = min(12.0 * f, 0.4 * fs)
 
     def solve(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        fn, decay = p
-        e = np.exp(-decay * t)
-        m = np.column_stack([base, e * np.cos(2 * math.pi * fn * t), e * np.sin(2 * math.pi * fn * t)])
-        c, *_ = np.linalg.lstsq(m, y, rcond=None)
-        return c, y - m @ c
+        return _solve_with_ring(y, t, f, p[0], p[1])
 
     grid = [(fn, decay) for fn in np.geomspace(0.25 * f, top_hz, 48) for decay in (0.3, 1.0, 3.0, 10.0)]
     start = min(grid, key=lambda p: float(np.sum(solve(np.array(p))[1] ** 2)))
@@ -222,16 +234,10 @@ def fit_with_known_ring(x: np.ndarray, fs: float, f: float, ring_hz: float,
     sensor noise at 40 dB) 2-4 cycles from the end of a move's raise gave the settled level
     within 0.2 % at 2.5-5 Hz, where plain sine fits over them were off by up to 6 % (2.5 Hz).
     A window of fewer than 20 finite samples gives nan."""
-    x = np.asarray(x, dtype=float)
-    k = np.flatnonzero(np.isfinite(x))
-    if k.size < 20:
+    y, t = _finite(x, fs)
+    if y.size < 20:
         return math.nan
-    y, t = x[k], k / fs
-    w, wr = 2.0 * math.pi * f, 2.0 * math.pi * ring_hz
-    e = np.exp(-ring_decay_per_s * t)
-    m = np.column_stack([np.cos(w * t), np.sin(w * t), np.ones_like(t),
-                         e * np.cos(wr * t), e * np.sin(wr * t)])
-    c, *_ = np.linalg.lstsq(m, y, rcond=None)
+    c, _r = _solve_with_ring(y, t, f, ring_hz, ring_decay_per_s)
     return float(math.hypot(c[0], c[1]))
 
 

@@ -99,8 +99,8 @@ class Settle:
             elapsed: float = 0.0) -> tuple[float, bool]:
         """Wait ``seconds`` (default ``step.settle_s``) at the current drive, checking the
         level inside it: (feet m/s² peak over the end of the settle, a miss seen early). With
-        ``check_early`` the first ``level_settle`` + ``level_fit`` of it are a level fit (phase
-        LEVEL, outside the abort band's watch); a level there beyond what the step may still
+        ``check_early`` its first short wait and level fit (:meth:`windows`) are a level fit
+        (phase LEVEL, outside the abort band's watch); a level there beyond what the step may still
         land from (:meth:`_early_miss`) ends the settle at once (it would only be waited out
         to be updated).
 
