@@ -31,8 +31,13 @@ settle's level (remembered first) off the measurement's by that sd. The predicto
 predicting model's modes (``BodyModel.modes(("H", "force"))``, as the session gives them) and
 each step's measured head/feet transmissibility (the rig subject's, complex), ``MODAL``.
 
+The first step's probe also gives the predictor the loaded platform's ringing (its pole, as
+``LoopCheck`` does through the step runner): the rig plant's own eigenvalue off by
+``--ring-error`` (default +0.16 % in frequency, -1.3 % in decay: the simulated rig's probe of
+in-50th-male; ``none``: no ringing).
+
 Run: python benchmarks/bench_prediction.py [--verbose] [--loop-check rule|first] [--noise 0.001]
-     [--settle-error 0.003] [--subject LABEL]
+     [--settle-error 0.003] [--subject LABEL] [--ring-error F,D|none]
 One summary line per case: the share of steps predicted within 0.8 % / 1 %, the share that
 lands under the step runner's policy, the steps that missed by more than u (honesty) and
 those whose first drive passed target x (1 + tolerance), the mean u, the median miss, the
@@ -90,6 +95,11 @@ class TruePlant:
         p = rig.params
         self.c3 = p.amp_h3 / p.amp_saturation_v ** 2
 
+        ev = np.linalg.eigvals(rig.plant.A)      # the loaded platform's pole (the probe rings it)
+        low = ev[(ev.imag > 0) & (np.abs(ev) < 2 * np.pi * 5.0)]
+        p = low[np.argmin(np.abs(low))] if low.size else None
+        self.ring = None if p is None else (float(p.imag / (2 * np.pi)), float(-p.real))
+
     def head_per_feet(self, f_hz: float) -> complex:
         """The rig subject's head/feet transmissibility (complex) at ``f_hz``."""
         r = self.per_volt(np.array([f_hz]))
@@ -120,7 +130,7 @@ def platform_prior(params: RigParams, off=(1.0, 1.0, 1.0, 1.0), rel=CLAIM) -> Pl
 
 
 def replay(plant: TruePlant, mass, freqs, target, tol, loop_hz, prior, noise=0.0, seed=0,
-           modes=None, settle_error=0.0):
+           modes=None, settle_error=0.0, ring_error=None):
     """Per step (f, predicted, true, u, source), and the fit times (ms), as the step runner
     feeds the predictor; ``noise``: relative sd of each measured feet level (seeded);
     ``settle_error``: relative sd of the settle's level (remembered first, the fit toward the
@@ -141,6 +151,8 @@ def replay(plant: TruePlant, mass, freqs, target, tol, loop_hz, prior, noise=0.0
         v = PROBE_FRACTION * target * (g if g is not None else 1.0)   # the first step's probe
         pg.remember_probe(f1, v, measured(plant.feet_at(f1, v)), max(0.002, 2 * noise),
                           predicted=g if pg.last_source == "physical" else None)
+        if ring_error is not None and plant.ring is not None:   # the ringing the probe fitted
+            pg.remember_ring(plant.ring[0] * (1 + ring_error[0]), plant.ring[1] * (1 + ring_error[1]))
     for i, f in enumerate(freqs):
         pg.wait_fit(30.0)
         g, u = pg.predict(f)
@@ -212,7 +224,7 @@ def standard_case():
 
 
 def run_case(subject, prior: PlatformPrior | None, loop_check: str = "rule", noise: float = 0.0,
-             settle_error: float = 0.0):
+             settle_error: float = 0.0, ring_error=None):
     """Replay one rig subject on the standard protocol, the loop check where the step runner
     makes it (``"rule"``: ``safety.loop_check_frequency``, then the first step's probe) or at
     the first step's frequency (``"first"``: that step is then left out of the figures):
@@ -222,7 +234,7 @@ def run_case(subject, prior: PlatformPrior | None, loop_check: str = "rule", noi
     loop_hz = freqs[0] if loop_check == "first" else loop_check_frequency(
         freqs, lambda f: complex(predicting.transmissibility(f, to="H")))
     rows, fit_ms = replay(TruePlant(subject), predicting.apparent_mass_kg, freqs, target, tol,
-                          loop_hz, prior, noise, settle_error=settle_error,
+                          loop_hz, prior, noise, settle_error=settle_error, ring_error=ring_error,
                           modes=predicting.modes(("H", "force")) if MODAL else None)
     if loop_hz == freqs[0]:           # the first step is where the loop check measured
         rows = rows[1:]
@@ -243,7 +255,12 @@ def main(argv=None) -> int:
     ap.add_argument("--settle-error", type=float, default=0.0,
                     help="relative sd of the settle's level against the measurement's "
                          "(remembered first, e.g. 0.003 as on the simulated rig; default 0)")
+    ap.add_argument("--ring-error", default="0.0016,-0.013",
+                    help="relative error of the ringing the first step's probe fits (frequency, "
+                         "decay rate; default 0.0016,-0.013 as the simulated rig's probe of "
+                         "in-50th-male) or 'none': no ringing remembered")
     args = ap.parse_args(argv)
+    ring = None if args.ring_error == "none" else tuple(float(x) for x in args.ring_error.split(","))
     freqs, target, tol, predicting = standard_case()
     loop_hz = freqs[0] if args.loop_check == "first" else loop_check_frequency(
         freqs, lambda f: complex(predicting.transmissibility(f, to="H")))
@@ -260,7 +277,7 @@ def main(argv=None) -> int:
                             ("calibration off 20 %", platform_prior(params, OFF)),
                             ("no calibration", None)):
             rows, fit_ms = run_case(subject, prior, args.loop_check, args.noise,
-                                    args.settle_error)
+                                    args.settle_error, ring)
             summarise(f"rig {label}, {case}:", rows, fit_ms, tol, args.verbose)
     return 0
 

@@ -132,6 +132,20 @@ def change_drive_v(opt: EngineOptions, old_hz: float, new_hz: float, old_v: floa
     return min(low, old_v)
 
 
+def slew_v_per_s(ramp_rate_v_per_s: float, ramp_cycles: float, f_hz: float, top_v: float,
+                 slow: float = 1.0) -> float:
+    """The slew of a drive change (V/s) at ``f_hz`` Hz whose larger end is ``top_v`` V peak:
+    the protocol's ramp rate, but a full-scale change over at least ``ramp_cycles`` x ``slow``
+    cycles (``Drive._slew_for``; ``move_plan`` predicts moves with it)."""
+    slew = ramp_rate_v_per_s
+    if f_hz > 0:
+        # the end of a raise at 1 / final_slew_factor of the 8-cycle rate (the ringing at
+        # a ramp's end scales with its slew relative to that rate); where the protocol's
+        # ramp rate is already that slow (high frequencies) it is not slowed further
+        slew = min(slew, top_v * f_hz / (ramp_cycles * slow))
+    return max(slew, 0.01)
+
+
 class Drive:
     """Block loop and drive commands of one session (see the module doc).
 
@@ -304,12 +318,13 @@ class Drive:
         self.slew = self.ramp_rate
 
     def set_drive(self, v: float, phase: Phase = Phase.RAMP, catch_up: bool = True,
-                  finish: bool = False) -> None:
+                  finish: bool = False, final_slew_factor: float | None = None) -> None:
         """Set the target drive (V peak) and wait, ticking, until the controller's ramp ends
         (at most the slew's time plus ``ramp_timeout_s``), then catch up (``catch_up`` False:
         the caller sends its next command first and catches up after it). ``finish``: a raise
         ends its last ``finish_dip`` slower still (a level update's, ``LevelLoop.update``)."""
         v = float(v)
+        final = self.opt.final_slew_factor if final_slew_factor is None else final_slew_factor
         now = max(self.drive, self.high_v_peak)
         if v > now:
             # a raise ends slowly: the platform's response lags a ramp's envelope, and where a
@@ -333,8 +348,8 @@ class Drive:
             # seeds); so 0 of 4 sweeps passed it, for ~0.5 s more motion a sweep
             near = v * (1.0 - self.opt.finish_dip) if finish else v
             if near > max(self.drive, self.high_v_peak) and near < v:
-                self._ramp(near, phase, catch_up=False, slow=self.opt.final_slew_factor)
-            self._ramp(v, phase, catch_up, slow=self.opt.final_slew_factor
+                self._ramp(near, phase, catch_up=False, slow=final)
+            self._ramp(v, phase, catch_up, slow=final
                        * (self.opt.finish_slew_factor if finish else 1.0))
         else:
             self._ramp(v, phase, catch_up)
@@ -371,14 +386,8 @@ class Drive:
         the drive, x * ramp_cycles). A change faster than that rings the rig's and the body's
         lightly damped modes near the drive frequency: on the simulated rig a probe-to-target
         step at 2 Hz in 0.8 s overshot the level by 35 %. Sent only when it changes."""
-        slew = self.ramp_rate
-        if self.freq > 0:
-            # the end of a raise at 1 / final_slew_factor of the 8-cycle rate (the ringing at
-            # a ramp's end scales with its slew relative to that rate); where the protocol's
-            # ramp rate is already that slow (high frequencies) it is not slowed further
-            cycles = self.opt.ramp_cycles * slow
-            slew = min(slew, max(v, self.drive, self.high_v_peak) * self.freq / cycles)
-        slew = max(slew, 0.01)
+        slew = slew_v_per_s(self.ramp_rate, self.opt.ramp_cycles, self.freq,
+                            max(v, self.drive, self.high_v_peak), slow)
         if abs(slew - self.slew) > 1e-6 * slew:
             self.ex.set_slew(slew)
             self.slew = slew
@@ -397,7 +406,8 @@ class Drive:
         self.emitter.event("drive", f"output on at {frequency_hz:g} Hz", frequency_hz=frequency_hz)
         self.set_drive(v)
 
-    def move_to(self, frequency_hz: float, v: float, need: float | None = None) -> None:
+    def move_to(self, frequency_hz: float, v: float, need: float | None = None,
+                shape=None) -> None:
         """Go to a new frequency and drive without ever exceeding the predicted level: lower the
         drive before a frequency change to ``glide_dip`` below the new drive, more at high
         frequencies (``change_ring_s``: the ramp back lasts that long, see the code; the change is
@@ -418,6 +428,8 @@ class Drive:
             return
         low = change_drive_v(self.opt, self.freq, frequency_hz, self.drive, v, need,
                              from_level=self.moved_at_level > 0)
+        if shape is not None:         # a shape whose way was predicted (protocols.move_plan)
+            low = min(shape.change_v, self.drive)
         if low < self.drive:
             # the change is sent as the lowering ends (polled for at once: a whole block's
             # poll cost ~0.07 s of motion at the old frequency a step, measuring nothing)
@@ -428,8 +440,13 @@ class Drive:
         self.moved_at = self.front()
         self.freq = frequency_hz
         self.moved_at_level = self.target
+        if shape is not None and shape.hold_s > 0:    # the change's ringing decays first
+            self.set_phase(Phase.RAMP)
+            end = self.moved_at + self._count(shape.hold_s)     # rig time from the change
+            while self.front() < end:
+                self.tick(max(1, end - self.samples))
         if v > self.drive:
-            self.set_drive(v)
+            self.set_drive(v, final_slew_factor=None if shape is None else shape.final)
         else:
             self.catch_up()
 

@@ -52,6 +52,23 @@ distribution (each mode's force residue: in-50th-male's are 0.75-0.93 of the mod
 mode, and that of its 27.45 Hz mode 17 degrees off in phase), which the head's T does not tell;
 ``μ`` takes it up locally (25 Hz +1.7 %, then 28 Hz +1.1 %).
 
+**The loaded platform's pole** (:meth:`PlatformGain.remember_ring`): the loop check's probe
+fits the free ringing its frequency change leaves (the loaded platform's mode: 2.37 Hz, 1.08
+/s for us-50th-male on the simulated rig, 2.58 Hz, 1.26 /s for in-50th-male; in 5 sweeps the probe
+was within 0.01-0.24 % in frequency and 0.1-1.9 % in decay of the plant's eigenvalue), and each fit then also fits
+the form's own pole to it (the root of ``M_tot s² + c s + k`` with ``M_tot`` continued to the
+complex frequency to first order: without that continuation the form's pole decays 10 % faster
+than the plant's). Near the mode the drive per acceleration is a small difference of large
+masses plus the damping's term, which the points away from it hardly tell. Offline
+(bench_prediction, the probe's ringing 0.16 % / -1.3 % off as on the simulated rig),
+in-50th-male on the us-50th-male model: 2.5 Hz +0.78 -> +0.02 %, 3 Hz +8.4 -> +0.05 %, u 46
+-> 6.5 % and 41 -> 6.0 % (the decay's sd, ``RING_SD_DECAY`` 3 %, dominates: the probe's
+decay was 1.3-1.9 % off in 2 of 4 sweeps, so 2.5 and 3 Hz still approach from ~4 % below);
+mean u 6.3 -> 3.1 %, us-50th-male 2.0 -> 1.2 %; no replayed case gets a first drive above the
+tolerance. Near the pole a miss of a prediction made from afar (the probe's, predicted from
+the loop check's point) does not count among the realised misses that bound u (the pole
+tests the form there itself); elsewhere it does.
+
 **Fit** (in a background thread, :meth:`PlatformGain.start_fit`): least squares on ln |V/a|,
 each point ± ``SIGMA_POINT`` and weighted toward the next step's frequency
 (exp(-½ (octaves / ``LOCAL_OCTAVES``)²): where the form cannot follow a subject unlike the
@@ -132,6 +149,7 @@ from scipy.optimize import least_squares
 from scipy.stats import chi2 as chi2_dist
 
 from protocols.level import GainMemory
+from protocols.move_plan import PredictedPlant
 from protocols.subject_fit import SubjectModes
 
 UNKNOWN = 0.9             # the uncertainty of a prediction that rests on (almost) nothing
@@ -163,6 +181,10 @@ GLOBAL_PLATFORM = True    # the weak fit toward a frequency holds s, M, k, c at 
 GLOBAL_MIN = 6            # the points (from this many), within its sd
 REFIT_CHANGE = 0.001      # a point remembered again this much off: the fit is made again
 TREND = 0.5               # share of the residual's slope over the last two points extrapolated
+RING_SD_HZ = 0.003        # the loaded platform's ringing (the probe's fit, remember_ring):
+RING_SD_DECAY = 0.03      # relative sd of its frequency and decay rate (the simulated rig's
+                          # probe: within 0.16 % and 1.3 % of the plant's pole)
+RING_OCTAVES = 1.0        # the local mismatch is taken with the pole held within this of it
 
 _NAMES = ("ln_s", "M", "k", "c", "mu", "ln_lambda")
 _SCALE = np.array([0.1, 50.0, 3e4, 300.0, 0.2, 0.1])
@@ -219,6 +241,7 @@ class PlatformGain:
         self._subject = None if modes is None else SubjectModes(modes)
         self.memory = GainMemory()
         self.errors: list[tuple[float, float]] = []   # (Hz, realised error: predicted/actual - 1)
+        self._far: set[float] = set()   # Hz predicted last from beyond TESTED_OCTAVES of a point
         self._grid = self._mass = None
         if apparent_mass_kg is not None:          # tabulated once: 0.3 % apart in frequency
             self._grid = np.geomspace(0.1, 300.0, 2700)
@@ -251,6 +274,8 @@ class PlatformGain:
         self._toward: float | None = None        # what the last fit asked for was toward
         self._heads_next: dict[float, complex] = {}   # ... and the T it was to fit
         self.chi2 = 0.0                          # of the last test of the calibration
+        self.ring: tuple[float, float, float, float] | None = None   # the loaded platform's
+        #                          pole: (Hz, decay 1/s, their sd), remember_ring
 
     def _prior(self, floor: float) -> tuple[np.ndarray, np.ndarray]:
         """Prior mean and standard deviation of the parameters (inf: not held), the
@@ -333,6 +358,56 @@ class PlatformGain:
         if predicted is not None and predicted > 0:
             self._realised(float(frequency_hz), predicted / (drive_v_peak / feet_m_s2_peak) - 1.0)
 
+    def remember_ring(self, frequency_hz: float, decay_per_s: float) -> None:
+        """The loaded platform's free ringing, as the loop check's probe fitted it beside its
+        level (``estimate.fit_with_ring``: the ringing its frequency change left): frequency
+        (Hz) and decay rate (1/s) of the pole of ``M a = F - k x - c v - F_s`` with the subject
+        on it. Each fit then also fits the form's own pole to it (``_pole``, each ±
+        ``RING_SD_HZ``, ``RING_SD_DECAY``): near the mode the drive per acceleration is a small
+        difference of large masses plus the damping's term, which the points away from it hardly
+        tell (in-50th-male, mode at 2.58 Hz: at 2.5 Hz ``|M_tot - k/ω²|`` is 7 % of ``M_tot``,
+        ``c/ω`` 16 %); the pole gives ``k`` and ``c`` per loaded mass at once."""
+        if not (frequency_hz > 0 and decay_per_s > 0):
+            return
+        self.ring = (float(frequency_hz), float(decay_per_s),
+                     RING_SD_HZ * float(frequency_hz), RING_SD_DECAY * float(decay_per_s))
+        if self._fit is not None:
+            self.start_fit(self._toward, self._heads_next)
+
+    def _loaded_mass(self, q: np.ndarray, mass: np.ndarray | None, f: float,
+                     decay: float) -> complex:
+        """``M + μ M_app`` (kg) at the complex frequency ``s = -decay + j 2π f`` (decay 1/s):
+        the tabulated ``M_app`` (on the jω axis) continued to first order, ``M_app(s) ≈
+        M_app(jω) + (s - jω) dM_app/d(jω) = M_app(jω) + j decay dM_app/dω``. On the simulated
+        rig (in-50th-male) the pole of the form with ``M_app(jω)`` alone decays at 1.39 /s,
+        the plant's at 1.263 /s; continued, 1.266 /s (frequency within 0.05 %)."""
+        e = 1e-3
+        m = self._mapp(np.array([f * (1 - e), f, f * (1 + e)]), q[5], mass)
+        dm_dw = (m[2] - m[0]) / (2 * e * 2 * np.pi * f)
+        return complex(q[1] + q[4] * (m[1] + 1j * decay * dm_dw))
+
+    def _pole(self, q: np.ndarray, mass: np.ndarray | None) -> tuple[float, float]:
+        """(Hz, decay 1/s) of the form's pole near the remembered ringing: the root with a
+        positive imaginary part of ``M_tot s² + c s + k`` (``M_tot`` at the ringing)."""
+        f, decay = self.ring[0], self.ring[1]
+        mt = self._loaded_mass(q, mass, f, decay)
+        root = np.sqrt(complex(q[3] * q[3] - 4.0 * mt * q[2]))
+        s = (-q[3] + root) / (2 * mt)
+        if s.imag < 0:
+            s = (-q[3] - root) / (2 * mt)
+        return float(s.imag / (2 * np.pi)), float(-s.real)
+
+    def _pinned(self, q: np.ndarray, mass: np.ndarray | None, pole: tuple[float, float]) -> np.ndarray:
+        """``q`` with ``k`` and ``c`` such that the form's pole is ``pole`` (Hz, decay 1/s):
+        ``k + c s = -M_tot s²`` is two real equations, linear in ``k`` and ``c``."""
+        f, decay = pole
+        s = complex(-decay, 2 * np.pi * f)
+        rhs = -self._loaded_mass(q, mass, f, decay) * s * s
+        c = rhs.imag / s.imag
+        out = q.copy()
+        out[2], out[3] = rhs.real - c * s.real, c
+        return out
+
     # ------------------------------------------------------------------ fitting in the background
     def start_fit(self, toward_hz: float | None = None,
                   heads: dict[float, complex] | None = None) -> None:
@@ -403,7 +478,23 @@ class PlatformGain:
         for as many degrees of freedom as points."""
         fit = self._fitted_to(points, None, True, remember=False, mass=mass)
         self.chi2 = fit.chi2
-        return fit.chi2 <= chi2_dist.ppf(AGREE_P, len(points))
+        return fit.chi2 <= chi2_dist.ppf(AGREE_P, len(points) + (2 if self.ring else 0))
+
+    def predicted_plant(self, toward_hz: float | None = None):
+        """The newest fit as a time-domain plant (:class:`protocols.move_plan.PredictedPlant`:
+        the form's platform and the subject's modal apparent mass, the fit's μ and λ on it), or
+        None where there is no fit or no modes (``modes`` not given). ``toward_hz``: the
+        frequency to come (within TESTED_OCTAVES of a point the fit holding the calibration,
+        else the weak one, as :meth:`predict` takes them)."""
+        fit = self._fit
+        if toward_hz is not None and self.memory.points:
+            near = min(self.memory.points, key=lambda x: abs(math.log(x / toward_hz)))
+            if abs(math.log2(toward_hz / near)) > TESTED_OCTAVES:
+                fit = self._weak
+        if fit is None or self._subject is None:
+            return None
+        d, poles, residues = self._subject.mass_terms()
+        return PredictedPlant(fit.q, d, poles, residues)
 
     # ------------------------------------------------------------------ prediction
     def predict(self, frequency_hz: float) -> tuple[float | None, float]:
@@ -420,6 +511,10 @@ class PlatformGain:
         if distance_oct < 0.01 and not self.errors:    # measured here before (the loop check)
             self.last_source = "probe"
             return pts[near], SAME_FREQUENCY
+        if distance_oct > TESTED_OCTAVES:
+            self._far.add(f)
+        else:
+            self._far.discard(f)
         # the calibration held to its stated uncertainty only within TESTED_OCTAVES of a point
         # (one far away tests little of it: 20 Hz tests s (M + μ M_app), not k)
         fit = self._fit if distance_oct <= TESTED_OCTAVES else self._weak
@@ -502,7 +597,10 @@ class PlatformGain:
             lm = np.log(self._shape(q - dq, fr, fit.mass))
             grad[j] = ((lp[0] - lp[1]) - (lm[0] - lm[1])) / (2 * h)
         var_fit = max(0.0, float(grad @ fit.cov @ grad)) + SIGMA_POINT ** 2   # + the point's own
-        sdl = math.hypot(grad[4] * LOCAL_MU, grad[5] * LOCAL_LN_LAMBDA)
+        local = grad[4:6]
+        if self.ring is not None and abs(math.log2(f / self.ring[0])) <= RING_OCTAVES:
+            local = self._pinned_gradient(fit, fr)
+        sdl = math.hypot(local[0] * LOCAL_MU, local[1] * LOCAL_LN_LAMBDA)
         self._spread[f] = (sdl, var_fit)
         recent = [(x, d) for fz, x, d in self._z[-PHI_LAST:] if abs(math.log2(f / fz)) <= 1.0]
         if not recent:
@@ -514,13 +612,37 @@ class PlatformGain:
                 phi = max(phi, 1.0)
         phi = min(PHI_MAX, max(PHI_MIN, phi))
         u = COVERAGE * math.sqrt(var_fit + (phi * sdl) ** 2)
-        recent = [abs(e) for fe, e in self.errors[-2:] if abs(math.log2(f / fe)) <= 1.0]
+        # (a miss of a prediction made from afar, the probe's from the loop check's point, is
+        # the form's over a distance, not the subject's local one: not in this sequence
+        # near a measured pole, which tests the form there itself; elsewhere it is: without
+        # the pole, in-50th-male with the calibration 20 % off then got a first drive above
+        # the tolerance, offline)
+        pinned = self.ring is not None and abs(math.log2(f / self.ring[0])) <= RING_OCTAVES
+        recent = [abs(e) for fe, e in self.errors[-2:]
+                  if abs(math.log2(f / fe)) <= 1.0 and not (pinned and fe in self._far)]
         if recent:                       # the last miss, and by as much more as it grew
             last, before = recent[-1], recent[0]
             grown = max(last + max(0.0, last - before),
                         last * min(3.0, last / max(before, SDL_FLOOR)))
             u = max(u, REALISED * grown)
         return max(u, MIN_UNCERTAINTY)
+
+    def _pinned_gradient(self, fit: _Fit, fr: np.ndarray) -> np.ndarray:
+        """d(ln of the form's ratio between ``fr[0]`` and ``fr[1]``)/d(μ, ln λ) with the pole
+        held where the fit has it (``k``, ``c`` following: ``_pinned``): near the remembered
+        ringing a subject's local mismatch in μ or λ moves ``M_tot - k/ω²`` there, but the
+        measured pole has fixed that difference at the mode."""
+        q, mass = fit.q, fit.mass
+        pole = self._pole(q, mass)
+        out = np.empty(2)
+        for i, j in enumerate((4, 5)):
+            h = 1e-4 * _SCALE[j]
+            dq = np.zeros(6)
+            dq[j] = h
+            lp = np.log(self._shape(self._pinned(q + dq, mass, pole), fr, mass))
+            lm = np.log(self._shape(self._pinned(q - dq, mass, pole), fr, mass))
+            out[i] = ((lp[0] - lp[1]) - (lm[0] - lm[1])) / (2 * h)
+        return out
 
     def _mapp(self, f: np.ndarray, ln_lambda: float, mass: np.ndarray | None) -> np.ndarray:
         mass = self._mass if mass is None else mass
@@ -552,9 +674,15 @@ class PlatformGain:
             q0[:4], sd0[:4] = held_platform
         held = np.isfinite(sd0)
 
+        ring = self.ring
+
         def residual(q: np.ndarray) -> np.ndarray:
             r = np.log(self._shape(q, fs, mass)) - lg
-            return np.concatenate([sw * r, (q[held] - q0[held]) / sd0[held]])
+            parts = [sw * r, (q[held] - q0[held]) / sd0[held]]
+            if ring is not None:         # the form's pole at the ringing the probe fitted
+                pf, pd = self._pole(q, mass)
+                parts.append(np.array([(pf - ring[0]) / ring[2], (pd - ring[1]) / ring[3]]))
+            return np.concatenate(parts)
 
         def start(mkc) -> np.ndarray:
             q = np.array([0.0, *mkc, 1.0, 0.0]) if self.platform is None else q0.copy()

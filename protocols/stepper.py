@@ -36,18 +36,19 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from protocols import records as R
-from protocols.drive import Drive, MeasureWindow
+from protocols.drive import Drive, MeasureWindow, change_drive_v, slew_v_per_s
 from protocols.emitter import Emitter
 from protocols.estimate import StepEstimate, whole_cycles
 from protocols.exposure import ExposureMeter
 from protocols.interfaces import Phase
 from protocols.level import LevelController, LevelLoop, gain_low
 from protocols.loop_check import LoopCheck
+from protocols.move_plan import MODEL_AGREE, RING_MARGIN, choose
 from protocols.options import EngineOptions
 from protocols.plan import Step
 from protocols.platform_gain import PlatformGain, PlatformPrior
 from protocols.safety import SafetyFault, UnreachableStep
-from protocols.settle import Settle
+from protocols.settle import RING_BAND, Settle
 
 #: ``estimate(feet, head, fs, f, first_sample=...) -> StepEstimate`` (``estimate.estimate_step``)
 Estimator = Callable[..., StepEstimate]
@@ -102,8 +103,9 @@ class StepRunner:
                           self.first, self.predict, self.opt, self.max_drive_v_peak)
         check.run()
         # the probe's ringing (the loaded platform's mode) is fitted beside the level in the
-        # settles near it (Settle.windows)
-        self.settle.use_ring(check.ring)
+        # settles near it (Settle.windows), and is the pole the drive prediction's form has
+        if self.settle.use_ring(check.ring):
+            self.gains.remember_ring(check.ring.ring_hz, check.ring.ring_decay_per_s)
         self._motion_mark = self.exposure.motion_s
 
     # ------------------------------------------------------------------ a step
@@ -316,8 +318,41 @@ class StepRunner:
         d = self.drive
         d.target = step.level_m_s2_peak
         before = d.drive if d.output_is_on else 0.0
-        d.move_to(step.frequency_hz, mv.v, mv.need)
+        d.move_to(step.frequency_hz, mv.v, mv.need, shape=self._move_shape(step, mv))
         mv.change = abs(d.drive - before) / max(d.drive, before, 1e-12)
+
+    def _move_shape(self, step: Step, mv: Move):
+        """The move's shape where its way can be predicted (``protocols.move_plan``): with the
+        drive on (at a step's level, or the first step's probe: its raise), the loaded
+        platform's ringing known (the probe's pole) and both frequencies within RING_BAND of
+        it, no jump; else None (the rules of ``Drive.move_to``). The cheapest shape whose predicted way, at the level the glide's
+        drive gives by the prediction, stays RING_MARGIN within the tolerance."""
+        d, opt = self.drive, self.opt
+        ring = self.gains.ring
+        f0, f1 = d.freq, step.frequency_hz
+        if (ring is None or not d.output_is_on or (f0 == f1 and mv.v <= d.drive)
+                or max(f0, f1) > RING_BAND * ring[0]
+                or max(f0 / f1, f1 / f0) > opt.jump_ratio or mv.need <= 0):
+            return None
+        plant = self.gains.predicted_plant(f1)
+        here = self.gains.points.get(f0)          # V per m/s² measured at the old frequency
+        if plant is None or here is None or abs(abs(plant.response(f0)) * here - 1.0) > MODEL_AGREE:
+            return None                           # the plant does not know where it starts
+        rule_v = change_drive_v(opt, f0, f1, d.drive, mv.v, mv.need)
+        # on the way up to the level the glide aims at (the prediction capped by its u), and
+        # from the settle's first fit on, where an update may bring it to the target
+        tol = step.tolerance - RING_MARGIN
+        best = choose(plant, f0, d.drive, f1, mv.v, rule_v,
+                      lambda f, top, slow: slew_v_per_s(d.ramp_rate, opt.ramp_cycles, f, top, slow),
+                      opt.glide_dip, step.settle_s, sum(self.settle.windows(f1)),
+                      (1.0 + tol) * mv.need / mv.v - 1.0, tol)
+        allowance = (1.0 + tol) * mv.need / mv.v - 1.0
+        self.emitter.event("move", f"move {f0:g} -> {f1:g} Hz: changed at {best.change_v:.3g} V, "
+                           f"held {best.hold_s:g} s, predicted ring {100 * best.ring:+.2f} %",
+                           frequency_hz=f1, change_v_peak=best.change_v, hold_s=best.hold_s,
+                           final_slew_factor=best.final, predicted_ring=best.ring,
+                           ring_allowance=allowance)
+        return best
 
     def skipped(self) -> None:
         """A step was skipped (the engine ramped the drive down): the next step's level

@@ -98,6 +98,20 @@ class SubjectModes:
             m = m + c @ self.residues[1, self.fixed]
         return t, m
 
+    def mass_terms(self, theta: np.ndarray | None = None) -> tuple[float, np.ndarray, np.ndarray]:
+        """The apparent mass as poles and residues: (feedthrough kg, poles rad/s, residues
+        kg rad/s), ``M(s) = feedthrough + Σ residues / (s - poles)`` over every mode (the adapted
+        ones and their conjugates, and the fixed ones): what :meth:`response` sums."""
+        theta = self.theta if theta is None else theta
+        p, _r_h, r_f = self._terms(theta)
+        poles = [p, np.conj(p)]
+        res = [r_f, np.conj(r_f)]
+        if self.fixed:
+            g = math.exp(theta[0])
+            poles.append(g * self.poles[self.fixed])
+            res.append(g * self.residues[1, self.fixed])
+        return self.feedthrough_kg, np.concatenate(poles), np.concatenate(res)
+
     def fit(self, heads: dict[float, complex]) -> np.ndarray:
         """Fit the adapted modes to ``heads`` (Hz -> measured head/feet, complex); keeps and
         returns the parameters (zeros: the model's own modes)."""
