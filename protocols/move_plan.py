@@ -38,6 +38,7 @@ Units: Hz, V peak, m/s², s, kg, N/m, N s/m.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,6 +48,7 @@ from scipy.signal import butter, hilbert, sosfiltfilt
 SIM_FS = 400.0           # the predicted plant's sample rate, Hz (moves up to ~20 Hz)
 BLOCK = 50               # samples per block product
 LEAD_S = 2.0             # the old step's steady state simulated before the move (filter lead)
+PLAN_WALL_S = 0.3        # wall time the shapes are tried for at most (then the least ringing)
 MODEL_AGREE = 0.03       # the predicted plant is used where its gain at the old step is within
                          # this of the one measured there (fraction)
 AFTER_RAISE_S = 1.0      # the way is predicted to the settle's end, at least this after the raise
@@ -250,7 +252,7 @@ def choose(plant: PredictedPlant, f0: float, v0: float, f1: float, v1: float, ru
     (where an update may bring the level to the target), within ``late_allowance`` (default
     ``allowance``), its cost and ring filled in; where none does, the one that rings least.
     Simulated in the order of their cost (ties: the engine's rule first), up to the first
-    within."""
+    within, for at most ``PLAN_WALL_S`` of wall time (about 10 ms a shape here)."""
     late_allowance = allowance if late_allowance is None else late_allowance
     shapes = []
     for c, h, fin in candidates(rule_v, v0, v1, same_frequency=f0 == f1):
@@ -261,7 +263,10 @@ def choose(plant: PredictedPlant, f0: float, v0: float, f1: float, v1: float, ru
         shapes.append((round(cost, 3), not rule, h, -fin, shape))
     shapes.sort(key=lambda x: x[:4])
     best = None
+    started = time.perf_counter()
     for cost, _r, _h, _f, shape in shapes:
+        if best is not None and time.perf_counter() - started > PLAN_WALL_S:
+            break                     # the engine does not read blocks meanwhile
         # the interference of the change's ringing and the raise's depends on when the raise
         # starts: a hold of 0.7 s where 0.5 s was planned took us-50th-male's 3.5 -> 4 Hz from
         # +1.4 % to +4.8 % offline; so the worst over the raise starting up to LATE_S later

@@ -30,6 +30,7 @@ Units: Hz, m/s² peak, V peak, s of rig time.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -325,7 +326,10 @@ class StepRunner:
         """The move's shape where its way can be predicted (``protocols.move_plan``): with the
         drive on (at a step's level, or the first step's probe: its raise), the loaded
         platform's ringing known (the probe's pole) and both frequencies within RING_BAND of
-        it, no jump; else None (the rules of ``Drive.move_to``). The cheapest shape whose predicted way, at the level the glide's
+        it, no jump, and the predicted plant agreeing with what is known: its gain at the old
+        step within MODEL_AGREE of the one measured there, at the new one within that and the
+        prediction's u of the prediction (one sweep's plant, 3.5 -> 4 Hz, predicted a ring of
+        +12 % where the rig's was ~1 %); else None (the rules of ``Drive.move_to``). The cheapest shape whose predicted way, at the level the glide's
         drive gives by the prediction, stays RING_MARGIN within the tolerance."""
         d, opt = self.drive, self.opt
         ring = self.gains.ring
@@ -338,20 +342,28 @@ class StepRunner:
         here = self.gains.points.get(f0)          # V per m/s² measured at the old frequency
         if plant is None or here is None or abs(abs(plant.response(f0)) * here - 1.0) > MODEL_AGREE:
             return None                           # the plant does not know where it starts
+        there = abs(plant.response(f1)) * mv.need / step.level_m_s2_peak
+        if abs(there - 1.0) > MODEL_AGREE + mv.u:
+            return None                           # nor where it goes (the prediction's u apart)
         rule_v = change_drive_v(opt, f0, f1, d.drive, mv.v, mv.need)
         # on the way up to the level the glide aims at (the prediction capped by its u), and
         # from the settle's first fit on, where an update may bring it to the target
         tol = step.tolerance - RING_MARGIN
-        best = choose(plant, f0, d.drive, f1, mv.v, rule_v,
-                      lambda f, top, slow: slew_v_per_s(d.ramp_rate, opt.ramp_cycles, f, top, slow),
-                      opt.glide_dip, step.settle_s, sum(self.settle.windows(f1)),
-                      (1.0 + tol) * mv.need / mv.v - 1.0, tol)
+        t0 = time.perf_counter()
+        try:
+            best = choose(plant, f0, d.drive, f1, mv.v, rule_v,
+                          lambda f, top, slow: slew_v_per_s(d.ramp_rate, opt.ramp_cycles, f, top,
+                                                            slow),
+                          opt.glide_dip, step.settle_s, sum(self.settle.windows(f1)),
+                          (1.0 + tol) * mv.need / mv.v - 1.0, tol)
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+            return None                           # a plant the numerics cannot step: the rules
         allowance = (1.0 + tol) * mv.need / mv.v - 1.0
         self.emitter.event("move", f"move {f0:g} -> {f1:g} Hz: changed at {best.change_v:.3g} V, "
                            f"held {best.hold_s:g} s, predicted ring {100 * best.ring:+.2f} %",
                            frequency_hz=f1, change_v_peak=best.change_v, hold_s=best.hold_s,
                            final_slew_factor=best.final, predicted_ring=best.ring,
-                           ring_allowance=allowance)
+                           ring_allowance=allowance, plan_wall_s=time.perf_counter() - t0)
         return best
 
     def skipped(self) -> None:

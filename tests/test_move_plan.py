@@ -130,35 +130,15 @@ def test_the_drive_makes_a_shape_as_planned(tmp_path, monkeypatch):
     assert abs(second.level_error_fraction) <= 0.01
 
 
-SWEEP = """
-name = "near the mode"
-description = "the standard protocol's steps through the loaded platform's mode"
-level_tolerance = 0.02
-ramp_rate_v_per_s = 2.0
-max_drive_v_peak = 8.0
-[level]
-value = 0.3
-unit = "g_peak"
-[frequencies]
-values_hz = [2.0, 2.5, 3.0, 3.5, 4.0, 4.5]
-[settle]
-cycles = 10
-seconds = 1.0
-from_model = true
-model_fraction = 0.01
-max_seconds = 8.0
-[measure]
-cycles = 10
-seconds = 2.0
-[rest]
-after_steps = 20
-duration_s = 1.0
-[limits]
-platform_m_s2_peak = 4.0
-head_m_s2_peak = 12.0
-head_feet_ratio_max = 5.0
-abort_band_db = 1.0
-"""
+def near_the_mode_protocol(tmp_path) -> Path:
+    """The standard protocol with only its steps 2-4.5 Hz and no rest."""
+    import re
+    text = (Path(__file__).resolve().parents[1] / "protocols" / "standard.toml").read_text()
+    text = re.sub(r"values_hz = \[[^\]]*\]", "values_hz = [2.0, 2.5, 3.0, 3.5, 4.0, 4.5]", text)
+    text = re.sub(r"after_steps = \d+", "after_steps = 20", text)
+    path = tmp_path / "near.toml"
+    path.write_text(text)
+    return path
 
 
 def test_through_the_mode_on_the_simulated_rig_the_moves_stay_within_the_tolerance(tmp_path):
@@ -170,8 +150,7 @@ def test_through_the_mode_on_the_simulated_rig_the_moves_stay_within_the_toleran
     from support.engine_harness import run_in_process
     from bench_overshoot import worst_per_step
 
-    path = tmp_path / "near.toml"
-    path.write_text(SWEEP)
+    path = near_the_mode_protocol(tmp_path)
     out = run_in_process(tmp_path, path, speed=50.0, sim_subject="in-50th-male")
     assert out.ended.status == "completed", out.ended.reason
     moves = [e for e in out.sink.of(R.Event) if e.kind == "move"]
