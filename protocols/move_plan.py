@@ -45,7 +45,7 @@ import numpy as np
 import scipy.linalg
 from scipy.signal import butter, hilbert, sosfiltfilt
 
-SIM_FS = 400.0           # the predicted plant's sample rate, Hz (moves up to ~20 Hz)
+SIM_FS = 250.0           # the predicted plant's sample rate, Hz (its moves are below ~7 Hz)
 BLOCK = 50               # samples per block product
 LEAD_S = 2.0             # the old step's steady state simulated before the move (filter lead)
 PLAN_WALL_S = 0.3        # wall time the shapes are tried for at most (then the least ringing)

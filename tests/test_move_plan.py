@@ -145,8 +145,11 @@ def test_through_the_mode_on_the_simulated_rig_the_moves_stay_within_the_toleran
     """Through the real drivers (in-50th-male on the us-50th-male model, the standard
     protocol's steps 2-4.5 Hz): every move there was planned (a ``move`` event: the pole the
     probe fitted, the subject's fitted modes), its predicted way within its allowance, and
-    the feet's way (benchmarks/bench_overshoot.py) within target x 1.02 at every step; the
-    engine's rule alone passed it at 2.5 -> 3, 3 -> 3.5 and 3.5 -> 4 Hz with exact drives."""
+    the feet's way (benchmarks/bench_overshoot.py) within target x 1.02 at every step. With
+    exact drives the engine's rules passed it at 2.5 -> 3, 3 -> 3.5 and 3.5 -> 4 Hz (the test
+    above); on this short sweep, where the predictions are still uncertain and the steps are
+    approached from below, the rules' own moves stayed within as well (worst +1.15 %, seed 0):
+    this guards that the planned moves, made on the sweep's own fitted plant, do too."""
     from support.engine_harness import run_in_process
     from bench_overshoot import worst_per_step
 
