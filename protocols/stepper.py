@@ -319,7 +319,8 @@ class StepRunner:
         d = self.drive
         d.target = step.level_m_s2_peak
         before = d.drive if d.output_is_on else 0.0
-        d.move_to(step.frequency_hz, mv.v, mv.need, shape=self._move_shape(step, mv))
+        shape = self._move_shape(step, mv)
+        d.move_to(step.frequency_hz, mv.v, mv.need, shape=shape)
         mv.change = abs(d.drive - before) / max(d.drive, before, 1e-12)
 
     def _move_shape(self, step: Step, mv: Move):
@@ -350,12 +351,29 @@ class StepRunner:
         # from the settle's first fit on, where an update may bring it to the target
         tol = step.tolerance - RING_MARGIN
         t0 = time.perf_counter()
+
+        def slew_for(f, top, slow):
+            return slew_v_per_s(d.ramp_rate, opt.ramp_cycles, f, top, slow)
+        # the first step's raise from its probe (the same frequency): its way also with the
+        # probe's miss (u ~0.5-1 %) on it: the level after it passed the target by up to 0.07 %
+        # on the standard protocol's first steps (in-50th-male), its ring +1.4 % predicted
+        way = (1.0 + tol) * mv.need / (mv.v * (1.0 + (mv.u if f0 == f1 else 0.0))) - 1.0
         try:
-            best = choose(plant, f0, d.drive, f1, mv.v, rule_v,
-                          lambda f, top, slow: slew_v_per_s(d.ramp_rate, opt.ramp_cycles, f, top,
-                                                            slow),
-                          opt.glide_dip, step.settle_s, sum(self.settle.windows(f1)),
-                          (1.0 + tol) * mv.need / mv.v - 1.0, tol)
+            best = choose(plant, f0, d.drive, f1, mv.v, rule_v, slew_for, opt.glide_dip,
+                          step.settle_s, sum(self.settle.windows(f1)), way, tol)
+            # a glide whose prediction is uncertain beyond twice the tolerance (it lands low and is
+            # updated, or it is missed by up to u): its aim leaves room for the predicted ring
+            # too, so a miss within u plus the ring stays within (in-50th-male at 3 Hz, u 5.8 %,
+            # was missed by +5.6 % and its way, predicted at +4.5 % above the aim, reached
+            # +4.8 % over the target)
+            if mv.u > 2.0 * step.tolerance and best.ring > 0:
+                v = mv.need * (1.0 + tol) / ((1.0 + mv.u) * (1.0 + best.ring))
+                if v < mv.v:
+                    mv.v = v
+                    rule_v = change_drive_v(opt, f0, f1, d.drive, mv.v, mv.need)
+                    best = choose(plant, f0, d.drive, f1, mv.v, rule_v, slew_for,
+                                  opt.glide_dip, step.settle_s, sum(self.settle.windows(f1)),
+                                  (1.0 + tol) * mv.need / mv.v - 1.0, tol)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             return None                           # a plant the numerics cannot step: the rules
         allowance = (1.0 + tol) * mv.need / mv.v - 1.0
