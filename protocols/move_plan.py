@@ -16,14 +16,14 @@ from its apparent mass ``M_app(s / λ)``) as a state space: the platform's displ
 velocity, and one complex state per pole of the subject's apparent mass (its modes as
 ``protocols.subject_fit.SubjectModes.mass_terms`` gives them: ``M(s) = D + Σ R_k / (s -
 p_k)``); input the drive (V), output the feet acceleration (m/s²). Started in the steady state
-of the old step, stepped exactly (zero-order hold at ``SIM_FS``), under the controller's
-slew-limited phase-continuous sine.
+of the old step, stepped exactly for a first-order-hold input at ``SIM_FS``, under the
+controller's slew-limited phase-continuous sine.
 
 **The shapes** (:func:`candidates`): the drive lowered at the old frequency to a change drive
 (the engine's rule, ``drive.change_drive_v``, or less: a fraction of the new drive), the
 frequency changed, the drive held there (0 to 1 s: the ring decays before the raise), then
 raised as ``Drive.set_drive`` raises (its last ``glide_dip`` at ``1 / final`` of the
-8-cycle rate, 3 or 6). Their cost: the lowering (motion at the old frequency) and what the
+8-cycle rate, 3 or 6; the first step's raise from its probe, at the same frequency: 3, 6 or 9). Their cost: the lowering (motion at the old frequency) and what the
 hold, the raise and the settle's level fits take beyond the step's settle (the settle counts
 from the change, ``protocols.settle.Settle.run``).
 
@@ -31,8 +31,10 @@ from the change, ``protocols.settle.Settle.run``).
 the measured one (|Hilbert| of the feet band-passed to 0.6 x the lower and 1.6 x the higher
 frequency, 4th-order Butterworth forward and back), from the change to the settle's end,
 over the level the new drive gives in the model: how far the way rings above the step's own
-level. A shape is taken where that stays within ``RING_ALLOWANCE`` (the glide's drive is
-already capped so that a miss within the prediction's u stays within the tolerance).
+level. A shape is taken where that stays within the allowance the step runner gives
+(``StepRunner._move_shape``: the tolerance less ``RING_MARGIN`` over the glide's aim, and
+over the target from the settle's first level fit on), with the raise as planned and up
+to ``LATE_S`` late.
 Units: Hz, V peak, m/s², s, kg, N/m, N s/m.
 """
 from __future__ import annotations

@@ -597,9 +597,8 @@ class PlatformGain:
             lm = np.log(self._shape(q - dq, fr, fit.mass))
             grad[j] = ((lp[0] - lp[1]) - (lm[0] - lm[1])) / (2 * h)
         var_fit = max(0.0, float(grad @ fit.cov @ grad)) + SIGMA_POINT ** 2   # + the point's own
-        local = grad[4:6]
-        if self.ring is not None and abs(math.log2(f / self.ring[0])) <= RING_OCTAVES:
-            local = self._pinned_gradient(fit, fr)
+        pinned = self._near_ring(f)
+        local = self._pinned_gradient(fit, fr) if pinned else grad[4:6]
         sdl = math.hypot(local[0] * LOCAL_MU, local[1] * LOCAL_LN_LAMBDA)
         self._spread[f] = (sdl, var_fit)
         recent = [(x, d) for fz, x, d in self._z[-PHI_LAST:] if abs(math.log2(f / fz)) <= 1.0]
@@ -617,7 +616,6 @@ class PlatformGain:
         # near a measured pole, which tests the form there itself; elsewhere it is: without
         # the pole, in-50th-male with the calibration 20 % off then got a first drive above
         # the tolerance, offline)
-        pinned = self.ring is not None and abs(math.log2(f / self.ring[0])) <= RING_OCTAVES
         recent = [abs(e) for fe, e in self.errors[-2:]
                   if abs(math.log2(f / fe)) <= 1.0 and not (pinned and fe in self._far)]
         if recent:                       # the last miss, and by as much more as it grew
@@ -626,6 +624,10 @@ class PlatformGain:
                         last * min(3.0, last / max(before, SDL_FLOOR)))
             u = max(u, REALISED * grown)
         return max(u, MIN_UNCERTAINTY)
+
+    def _near_ring(self, f: float) -> bool:
+        """Whether ``f`` Hz is within RING_OCTAVES of the remembered ringing (its pole)."""
+        return self.ring is not None and abs(math.log2(f / self.ring[0])) <= RING_OCTAVES
 
     def _pinned_gradient(self, fit: _Fit, fr: np.ndarray) -> np.ndarray:
         """d(ln of the form's ratio between ``fr[0]`` and ``fr[1]``)/d(μ, ln λ) with the pole

@@ -330,8 +330,13 @@ class StepRunner:
         it, no jump, and the predicted plant agreeing with what is known: its gain at the old
         step within MODEL_AGREE of the one measured there, at the new one within that and the
         prediction's u of the prediction (one sweep's plant, 3.5 -> 4 Hz, predicted a ring of
-        +12 % where the rig's was ~1 %); else None (the rules of ``Drive.move_to``). The cheapest shape whose predicted way, at the level the glide's
-        drive gives by the prediction, stays RING_MARGIN within the tolerance."""
+        +12 % where the rig's was ~1 %); else None (the rules of ``Drive.move_to``). The
+        cheapest shape whose predicted way stays RING_MARGIN within the tolerance
+        (``move_plan.choose``); a glide uncertain beyond twice the tolerance is aimed lower
+        by the shape's ring (``mv.v``). Its ``move`` event gives the allowance over the aim
+        (``ring_allowance``) and the one the shape was chosen by (``way_allowance``: for the
+        first step's raise from its probe also less the probe's u; where no shape is within
+        it, the least ringing one is taken)."""
         d, opt = self.drive, self.opt
         ring = self.gains.ring
         f0, f1 = d.freq, step.frequency_hz
@@ -351,6 +356,7 @@ class StepRunner:
         # from the settle's first fit on, where an update may bring it to the target
         tol = step.tolerance - RING_MARGIN
         t0 = time.perf_counter()
+        windows = sum(self.settle.windows(f1))
 
         def slew_for(f, top, slow):
             return slew_v_per_s(d.ramp_rate, opt.ramp_cycles, f, top, slow)
@@ -360,7 +366,7 @@ class StepRunner:
         way = (1.0 + tol) * mv.need / (mv.v * (1.0 + (mv.u if f0 == f1 else 0.0))) - 1.0
         try:
             best = choose(plant, f0, d.drive, f1, mv.v, rule_v, slew_for, opt.glide_dip,
-                          step.settle_s, sum(self.settle.windows(f1)), way, tol)
+                          step.settle_s, windows, way, tol)
             # a glide whose prediction is uncertain beyond twice the tolerance (it lands low and is
             # updated, or it is missed by up to u): its aim leaves room for the predicted ring
             # too, so a miss within u plus the ring stays within (in-50th-male at 3 Hz, u 5.8 %,
@@ -371,17 +377,17 @@ class StepRunner:
                 if v < mv.v:
                     mv.v = v
                     rule_v = change_drive_v(opt, f0, f1, d.drive, mv.v, mv.need)
+                    way = (1.0 + tol) * mv.need / mv.v - 1.0
                     best = choose(plant, f0, d.drive, f1, mv.v, rule_v, slew_for,
-                                  opt.glide_dip, step.settle_s, sum(self.settle.windows(f1)),
-                                  (1.0 + tol) * mv.need / mv.v - 1.0, tol)
+                                  opt.glide_dip, step.settle_s, windows, way, tol)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             return None                           # a plant the numerics cannot step: the rules
-        allowance = (1.0 + tol) * mv.need / mv.v - 1.0
         self.emitter.event("move", f"move {f0:g} -> {f1:g} Hz: changed at {best.change_v:.3g} V, "
                            f"held {best.hold_s:g} s, predicted ring {100 * best.ring:+.2f} %",
                            frequency_hz=f1, change_v_peak=best.change_v, hold_s=best.hold_s,
                            final_slew_factor=best.final, predicted_ring=best.ring,
-                           ring_allowance=allowance, plan_wall_s=time.perf_counter() - t0)
+                           ring_allowance=(1.0 + tol) * mv.need / mv.v - 1.0,
+                           way_allowance=way, plan_wall_s=time.perf_counter() - t0)
         return best
 
     def skipped(self) -> None:
